@@ -1,0 +1,8 @@
+"""expectjax: ExpectRL, AutoExpectRL and the M2TD3 robust benchmark as jitted JAX programs.
+
+The top-level package stays import-light: import the submodules you need
+(``expectjax.envs``, ``expectjax.train``, ``expectjax.evaluate``, ...).
+"""
+
+__version__ = "0.1.0"
+__all__ = ["__version__"]
