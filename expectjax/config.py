@@ -1,0 +1,219 @@
+"""The typed run configuration, its presets and the key=value override parser.
+
+The schema is a dataclass; OmegaConf parses the ``key=value`` dotlist against it, so the
+command line is derived from the dataclass (one field, one docstring-like comment, one key)
+and never copied by hand. Presets are functions returning overrides, applied before the
+user's own.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Callable, List, Optional
+
+ALGOS = ("td3", "td3_single", "expectrl", "auto")
+
+
+class ConfigError(ValueError):
+    """A bad configuration: the message names the key and what it accepts."""
+
+
+@dataclass
+class Config:
+    # --- what to train -------------------------------------------------------------------
+    env: str = "hopper"  # a base env (ant, halfcheetah, hopper, walker2d, humanoidstandup) or a robust set (hopper3, ...)
+    algo: str = "expectrl"  # td3 (twin critics) | td3_single (one critic, L2) | expectrl (one critic, expectile) | auto (AutoExpectRL)
+    alpha: Optional[List[float]] = None  # expectile level(s) in (0, 1), expectrl only (default 0.3); alpha=0.2,0.3 sweeps in one program
+    seeds: int = 1  # runs per alpha; seed values are seed, seed+1, ..., seed+seeds-1
+    seed: int = 0  # first seed
+    steps: int = 1_000_000  # env steps per run
+    dr: bool = False  # domain randomisation: omega ~ U(set) at every episode reset (robust sets only)
+    preset: str = "paper"  # paper | smoke: defaults applied before the other overrides
+    # --- TD3 hyperparameters (the paper's appendix table) -------------------------------
+    num_envs: int = 1  # env slots per run; each iteration collects train_freq transitions in total
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-3
+    batch_size: int = 100
+    buffer_size: int = 300_000
+    gamma: float = 0.99
+    tau: float = 0.005  # polyak step: target <- (1 - tau) target + tau online
+    policy_delay: int = 2
+    target_noise: float = 0.2
+    target_noise_clip: float = 0.5
+    expl_noise: float = 0.1
+    learning_starts: int = 70_000  # uniform random actions and no updates before this many steps
+    train_freq: int = 100  # transitions collected per iteration (over all env slots of a run)
+    gradient_steps: int = 100  # gradient steps per iteration (update-to-data ratio 1 by default)
+    hidden: List[int] = field(default_factory=lambda: [400, 300])
+    # --- AutoExpectRL --------------------------------------------------------------------
+    arms: List[float] = field(default_factory=lambda: [0.2, 0.3, 0.4, 0.5])  # alpha of each head
+    eta: float = 0.2  # bandit step size
+    # --- physics ---------------------------------------------------------------------------
+    solver_iterations: Optional[int] = None  # MJX solver iterations (None: the env's documented default)
+    ls_iterations: Optional[int] = None  # MJX line-search iterations (None: the env's default)
+    # --- shell: logging and output ------------------------------------------------------
+    chunk_steps: int = 10_000  # env steps per run between host syncs (progress, metrics, checkpoints)
+    out: Optional[str] = None  # output folder (default: a fresh dated folder under runs/)
+    overwrite: bool = False  # allow writing into an existing output folder
+    progress: bool = True  # show a progress bar
+    tensorboard: bool = True  # also write TensorBoard event files
+
+
+def _smoke() -> dict[str, Any]:
+    """Learns something on a CPU in a few minutes: hopper, small nets, short warm-up."""
+    return dict(
+        env="hopper",
+        steps=30_000,
+        num_envs=10,
+        learning_starts=5_000,
+        train_freq=100,
+        gradient_steps=100,
+        batch_size=128,
+        buffer_size=30_000,
+        hidden=[64, 64],
+        chunk_steps=5_000,
+        actor_lr=1e-3,
+        critic_lr=1e-3,
+    )
+
+
+def _paper() -> dict[str, Any]:
+    return {}
+
+
+PRESETS: dict[str, Callable[[], dict[str, Any]]] = {"paper": _paper, "smoke": _smoke}
+FIELDS = tuple(f.name for f in dataclasses.fields(Config))
+
+
+def _normalise(arg: str) -> str:
+    """``alpha=0.2,0.3`` is the natural way to write a sweep; OmegaConf wants ``[0.2,0.3]``."""
+    key, sep, value = arg.partition("=")
+    if sep and key in ("alpha", "arms", "hidden") and value not in ("null", "") and not value.startswith("["):
+        return f"{key}=[{value}]"
+    return arg
+
+
+def parse(args: list[str] | tuple[str, ...] = ()) -> Config:
+    """Builds a validated Config from ``key=value`` strings (preset first, then the rest)."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    args = [a for a in args if a.strip()]
+    for a in args:
+        if "=" not in a or a.startswith("="):
+            raise ConfigError(f"malformed override {a!r}: write key=value, e.g. env=hopper3 alpha=0.3")
+        key = a.split("=", 1)[0]
+        if key not in FIELDS:
+            raise ConfigError(f"unknown key {key!r}; accepted keys: {', '.join(FIELDS)}")
+    preset = "paper"
+    for a in args:
+        if a.startswith("preset="):
+            preset = a.split("=", 1)[1]
+    if preset not in PRESETS:
+        raise ConfigError(f"preset={preset!r} is not known; accepted: {', '.join(PRESETS)}")
+    schema = OmegaConf.structured(Config)
+    preset_args = [f"{k}={_dump(v)}" for k, v in PRESETS[preset]().items()]
+    try:
+        cfg = OmegaConf.merge(schema, OmegaConf.from_dotlist(preset_args))
+        cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist([_normalise(a) for a in args]))
+    except OmegaConfBaseException as e:
+        key = getattr(e, "full_key", None) or "?"
+        raise ConfigError(f"bad value for {key!r}: {_first_line(e)}") from None
+    config: Config = OmegaConf.to_object(cfg)
+    validate(config)
+    return config
+
+
+def from_dict(d: dict[str, Any]) -> Config:
+    """A Config from a saved dict (e.g. the output folder's config.json), validated."""
+    unknown = set(d) - set(FIELDS)
+    if unknown:
+        raise ConfigError(f"unknown keys {sorted(unknown)}; accepted keys: {', '.join(FIELDS)}")
+    config = Config(**d)
+    validate(config)
+    return config
+
+
+def make(**overrides: Any) -> Config:
+    """Programmatic twin of :func:`parse`: ``make(preset="smoke", env="hopper3")``."""
+    return parse([f"{k}={_dump(v)}" for k, v in overrides.items()])
+
+
+def _dump(v: Any) -> str:
+    if isinstance(v, (list, tuple)):
+        return "[" + ",".join(str(x) for x in v) + "]"
+    if v is None:
+        return "null"
+    return str(v)
+
+
+def _first_line(e: Exception) -> str:
+    return str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+
+
+def validate(c: Config) -> None:
+    """Raises ConfigError naming the key and what it accepts."""
+    from expectjax import envs
+
+    names = tuple(envs.ENV_NAMES) + tuple(envs.SET_NAMES)
+    if c.env not in names:
+        raise ConfigError(f"env={c.env!r} is not known; accepted: {', '.join(names)}")
+    if c.algo not in ALGOS:
+        raise ConfigError(f"algo={c.algo!r} is not known; accepted: {', '.join(ALGOS)}")
+    if c.alpha is not None and c.algo != "expectrl":
+        raise ConfigError(
+            f"alpha applies to algo=expectrl only (td3 and td3_single use the L2 loss; auto uses arms=); "
+            f"got algo={c.algo} alpha={c.alpha}"
+        )
+    if c.alpha is not None and not c.alpha:
+        raise ConfigError("alpha must list at least one value in (0, 1), e.g. alpha=0.3 or alpha=0.2,0.3")
+    if not c.arms:
+        raise ConfigError("arms must list at least one alpha in (0, 1), e.g. arms=0.2,0.3,0.4,0.5")
+    for a in list(c.alpha or []) + list(c.arms):
+        if not isinstance(a, (int, float)) or not 0.0 < float(a) < 1.0:
+            raise ConfigError(f"alpha/arms values must lie in the open interval (0, 1); got {a!r}")
+    if c.seeds < 1:
+        raise ConfigError(f"seeds must be >= 1; got {c.seeds}")
+    positive = ("steps", "num_envs", "batch_size", "buffer_size", "policy_delay", "train_freq", "gradient_steps", "chunk_steps")
+    for k in positive:
+        if getattr(c, k) < 1:
+            raise ConfigError(f"{k} must be >= 1; got {getattr(c, k)}")
+    if c.learning_starts < 0:
+        raise ConfigError(f"learning_starts must be >= 0; got {c.learning_starts}")
+    if c.train_freq % c.num_envs:
+        raise ConfigError(f"train_freq ({c.train_freq}) must be a multiple of num_envs ({c.num_envs})")
+    if c.gradient_steps % c.policy_delay:
+        raise ConfigError(
+            f"gradient_steps ({c.gradient_steps}) must be a multiple of policy_delay ({c.policy_delay}) "
+            "so that every iteration holds whole delay cycles"
+        )
+    if not 0.0 < c.gamma <= 1.0:
+        raise ConfigError(f"gamma must lie in (0, 1]; got {c.gamma}")
+    if not 0.0 < c.tau <= 1.0:
+        raise ConfigError(f"tau must lie in (0, 1]; got {c.tau}")
+    if not c.hidden or any(h < 1 for h in c.hidden):
+        raise ConfigError(f"hidden must list positive layer widths, e.g. hidden=400,300; got {c.hidden}")
+    if c.dr and c.env in envs.ENV_NAMES:
+        raise ConfigError(
+            f"dr=true needs a robust set (e.g. env={c.env}1..3): env={c.env!r} has no uncertainty set; "
+            f"accepted: {', '.join(envs.SET_NAMES)}"
+        )
+    if c.algo == "auto" and c.dr:
+        raise ConfigError(
+            "algo=auto with dr=true is refused: AutoExpectRL's bandit compares returns of consecutive "
+            "episodes, and with domain randomisation a return change mostly reflects the new physics "
+            "omega, not the head (paper, Section 4.4); use algo=expectrl dr=true instead"
+        )
+    if c.chunk_steps % c.train_freq:
+        raise ConfigError(f"chunk_steps ({c.chunk_steps}) must be a multiple of train_freq ({c.train_freq})")
+
+
+DEFAULT_ALPHA = 0.3
+
+
+def run_alphas(c: Config) -> tuple[Optional[float], ...]:
+    """The alpha of each run group: the sweep for expectrl, (None,) for the other algos."""
+    if c.algo == "expectrl":
+        return tuple(float(a) for a in (c.alpha or [DEFAULT_ALPHA]))
+    return (None,)
