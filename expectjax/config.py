@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, List, Optional
 
 ALGOS = ("td3", "td3_single", "expectrl", "auto")
+TOY_ENV = "pointmass"  # expectjax.toy.PointMass: a seconds-to-compile env for tests and demos
 
 
 class ConfigError(ValueError):
@@ -156,7 +157,7 @@ def validate(c: Config) -> None:
     """Raises ConfigError naming the key and what it accepts."""
     from expectjax import envs
 
-    names = tuple(envs.ENV_NAMES) + tuple(envs.SET_NAMES)
+    names = tuple(envs.ENV_NAMES) + tuple(envs.SET_NAMES) + (TOY_ENV,)
     if c.env not in names:
         raise ConfigError(f"env={c.env!r} is not known; accepted: {', '.join(names)}")
     if c.algo not in ALGOS:
@@ -194,7 +195,7 @@ def validate(c: Config) -> None:
         raise ConfigError(f"tau must lie in (0, 1]; got {c.tau}")
     if not c.hidden or any(h < 1 for h in c.hidden):
         raise ConfigError(f"hidden must list positive layer widths, e.g. hidden=400,300; got {c.hidden}")
-    if c.dr and c.env in envs.ENV_NAMES:
+    if c.dr and c.env in envs.ENV_NAMES:  # the toy has a set of its own
         raise ConfigError(
             f"dr=true needs a robust set (e.g. env={c.env}1..3): env={c.env!r} has no uncertainty set; "
             f"accepted: {', '.join(envs.SET_NAMES)}"

@@ -71,6 +71,11 @@ def run_specs(c: Config) -> list[RunSpec]:
 def make_env(c: Config):
     from expectjax import envs
 
+    if c.env == config_lib.TOY_ENV:
+        from expectjax.toy import PointMass
+
+        return PointMass()
+
     overrides = {}
     if c.solver_iterations is not None:
         overrides["solver_iterations"] = c.solver_iterations

@@ -1,7 +1,7 @@
 """A tiny pure-JAX env with the API of :mod:`expectjax.envs`, for fast tests and notebooks.
 
 A 1-D point mass that must be pushed to the origin: obs (x, v), action a force in [-1, 1],
-reward ``1 - x**2 - 0.1 a**2`` per step, termination when |x| > 2, truncation after
+reward ``1 - x**2 - 0.1 a**2`` per step, termination when |x| > 1.5, truncation after
 ``episode_length`` steps. Its one uncertain parameter is the mass (reference 1, set [0.5, 3]).
 Compiles in seconds on a CPU, so learning, determinism and DR tests stay cheap; the physics
 envs are tested on their own.
@@ -70,7 +70,7 @@ class PointMass:
         s = jnp.stack([x, v])
         reward = 1.0 - x**2 - 0.1 * a**2
         steps = state.info["steps"] + 1
-        terminated = (jnp.abs(x) > 2.0).astype(jnp.float32)
+        terminated = (jnp.abs(x) > 1.5).astype(jnp.float32)
         truncated = (steps >= self.episode_length).astype(jnp.float32) * (1.0 - terminated)
         info = {**state.info, "steps": steps, "truncation": truncated}
         return state.replace(pipeline_state=s, obs=s, reward=reward, done=jnp.maximum(terminated, truncated), info=info)

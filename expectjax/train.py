@@ -86,6 +86,7 @@ class Trainer:
     chunk: Callable  # (state, it0, n_iters) -> (state, metrics dict)
     iteration: Callable  # (state, it) -> (state, Metrics)
     update_group: Callable  # (state, key) -> (state, (critic_loss, actor_loss, q)) : one delay cycle
+    targets: Callable  # (state, r, next_obs, term, key) -> (B, n_heads) TD targets
     critic_step: Callable  # (state, batch, key) -> (state, (loss, q))
     actor_step: Callable  # (state, batch) -> (state, loss): actor step + polyak of both targets
     act: Callable  # (actor_params, obs, head) -> action in [-1, 1], deterministic
@@ -182,13 +183,18 @@ def make_train(config: Config, env) -> Trainer:
         )
 
     # ---------------------------------------------------------------- updates
-    def critic_step(ts: TrainState, batch, key):
-        obs, a, r, next_obs, term = batch
+    def targets(ts: TrainState, r, next_obs, term, key):
+        """TD3 targets per head (B, H): target policy smoothing, min over the target critics
+        (twin TD3; a no-op with one critic), head d bootstrapping from target actor head d."""
         a_next = actor.apply(ts.actor_targ, next_obs)  # (B, H, A)
         noise = jnp.clip(c.target_noise * jax.random.normal(key, a_next.shape), -c.target_noise_clip, c.target_noise_clip)
         a_next = jnp.clip(a_next + noise, -1.0, 1.0)
         q_next = jax.vmap(lambda p: networks.q_per_head(critic, p, next_obs, a_next))(ts.critic_targ)  # (C, B, H)
-        y = losses.td_target(r[:, None], term[:, None], jnp.min(q_next, axis=0), c.gamma)  # (B, H)
+        return losses.td_target(r[:, None], term[:, None], jnp.min(q_next, axis=0), c.gamma)
+
+    def critic_step(ts: TrainState, batch, key):
+        obs, a, r, next_obs, term = batch
+        y = targets(ts, r, next_obs, term, key)  # (B, H)
 
         def loss_fn(params):
             q = networks.apply_critics(critic, params, obs, a)  # (C, B, H)
@@ -320,6 +326,7 @@ def make_train(config: Config, env) -> Trainer:
         chunk=chunk,
         iteration=iteration,
         update_group=update_group,
+        targets=targets,
         critic_step=critic_step,
         actor_step=actor_step,
         act=act,

@@ -1,0 +1,263 @@
+"""Uncertainty sets of the M2TD3 robust MuJoCo benchmark (Tanabe et al., NeurIPS 2022).
+
+An uncertainty set Omega is a box ``[low, high]`` in R^D. A point ``omega`` of the box is a
+small float32 vector carried in each env slot's state; :meth:`UncertaintySet.apply` writes
+it into the physics model with ``.at[].set``, so that under ``jax.vmap`` only the written
+leaves (``body_mass`` / ``geom_friction``) are batched, never the whole model.
+
+The table follows ``shared/design/ROBUST_BENCHMARK.md`` (the paper's appendix table, which
+agrees with M2TD3's configs), quirks included on purpose:
+
+* values are absolute (not scales); a mass writes ``body_mass`` only, the inertia is left
+  as it is (as M2TD3 does);
+* Ant 3's third parameter is body 4, the unnamed lower segment of the front-LEFT leg, which
+  M2TD3 calls "front right leg" (its reference 0.06 is that body's mass in MuJoCo 1.50);
+* "world friction" is the first (sliding) friction coefficient: every geom for HalfCheetah
+  (they all inherit the XML default), the floor geom only for Hopper and Walker (their body
+  geoms set their own; MuJoCo takes the element-wise max over a contact pair, so Hopper's
+  foot friction 2.0 dominates below 2.0);
+* the reference values come from MuJoCo 1.50 and differ slightly from the masses today's
+  MuJoCo computes from the XML (Hopper torso 3.53 vs 3.665): "nominal" means the set's
+  reference, applied to the model;
+* the right-foot range is [0.1, 8.0] in HumanoidStandup 2 but [0.1, 5.0] in
+  HumanoidStandup 3;
+* Hopper 2/3's torso reference 3.53 lies OUTSIDE its range [0.1, 3.0]: nominal training
+  runs at a point the robust evaluation grid never visits (kept as the table has it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = [
+    "Param",
+    "UncertaintySet",
+    "UnknownNameError",
+    "SETS",
+    "SET_NAMES",
+    "uncertainty_set",
+]
+
+BODY_MASS = "body_mass"
+GEOM_FRICTION = "geom_friction"
+ALL_GEOMS = "all"
+
+
+class UnknownNameError(ValueError):
+    """An env or uncertainty-set name that is not registered."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Param:
+    """What one coordinate of omega writes into the model.
+
+    Attributes:
+      name: the parameter's name, e.g. ``"torso_mass"``.
+      field: ``"body_mass"`` (writes ``body_mass[index]``) or ``"geom_friction"`` (writes the
+        sliding coefficient ``geom_friction[index, 0]``).
+      index: the body or geom index (Gymnasium XML numbering), or ``"all"`` for every geom.
+    """
+
+    name: str
+    field: str
+    index: int | str
+
+    def __post_init__(self):
+        if self.field not in (BODY_MASS, GEOM_FRICTION):
+            raise ValueError(f"unknown field {self.field!r}")
+        if self.index == ALL_GEOMS and self.field != GEOM_FRICTION:
+            raise ValueError("index 'all' is only for geom_friction")
+
+
+def _frozen_f32(values) -> np.ndarray:
+    arr = np.asarray(values, dtype=np.float32).reshape(-1)
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class UncertaintySet:
+    """A box of physics parameters and how each coordinate is written into the model.
+
+    Hashable and immutable, so it can be a static argument of ``jax.jit``.
+
+    Attributes:
+      name: the set's name (``"hopper3"``) or, for the empty set of a base env, the env name.
+      env: the base env name (``"hopper"``).
+      params: one :class:`Param` per coordinate.
+      low, high, reference: read-only float32 arrays of shape ``(D,)``.
+    """
+
+    name: str
+    env: str
+    params: tuple[Param, ...]
+    low: np.ndarray
+    high: np.ndarray
+    reference: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "params", tuple(self.params))
+        for attr in ("low", "high", "reference"):
+            object.__setattr__(self, attr, _frozen_f32(getattr(self, attr)))
+        d = len(self.params)
+        if not (self.low.shape == self.high.shape == self.reference.shape == (d,)):
+            raise ValueError(f"{self.name}: low/high/reference must have length {d}")
+        if np.any(self.low > self.high):
+            raise ValueError(f"{self.name}: low > high")
+        # No check that low <= reference <= high: Hopper 2/3's torso reference 3.53 lies
+        # above its range [0.1, 3.0] in the paper's table and M2TD3's configs.
+
+    def _key(self):
+        return (self.name, self.env, self.params, tuple(self.low.tolist()),
+                tuple(self.high.tolist()), tuple(self.reference.tolist()))
+
+    def __hash__(self):
+        return hash(self._key())
+
+    def __eq__(self, other):
+        if not isinstance(other, UncertaintySet):
+            return NotImplemented
+        return self._key() == other._key()
+
+    @property
+    def dim(self) -> int:
+        """D, the number of parameters (0 for a base env's empty set)."""
+        return len(self.params)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.params)
+
+    def grid(self, points_per_dim: int = 10) -> jax.Array:
+        """The evaluation grid: ``linspace(low, high, points_per_dim)`` per dimension.
+
+        Returns the Cartesian product as a float32 array of shape ``(points_per_dim**D, D)``
+        in row-major order: the LAST parameter varies fastest (row ``k`` of a 3-D grid is
+        ``(x0[k // P**2], x1[(k // P) % P], x2[k % P])``). The empty set gives one row of
+        width 0.
+        """
+        if points_per_dim < 1:
+            raise ValueError("points_per_dim must be >= 1")
+        axes = [np.linspace(lo, hi, points_per_dim, dtype=np.float32)
+                for lo, hi in zip(self.low, self.high)]
+        rows = list(itertools.product(*axes))
+        return jnp.asarray(np.array(rows, dtype=np.float32).reshape(len(rows), self.dim))
+
+    def sample(self, key: jax.Array, n: int) -> jax.Array:
+        """``n`` points drawn uniformly from the box: float32 ``(n, D)``."""
+        return jax.random.uniform(key, (n, self.dim), jnp.float32,
+                                  minval=self.low, maxval=self.high)
+
+    def apply(self, sys: Any, omega: jax.Array) -> Any:
+        """Returns ``sys`` with omega's values written in (absolute values, pure).
+
+        Only ``body_mass`` and/or ``geom_friction`` are replaced, so
+        ``jax.vmap(apply, in_axes=(None, 0))`` batches only those leaves. For ``D = 0`` this
+        is the identity. ``sys`` is a ``brax.base.System`` (an ``mjx.Model``).
+        """
+        omega = jnp.asarray(omega)
+        if omega.shape[-1:] != (self.dim,):
+            raise ValueError(f"{self.name}: omega must have shape ({self.dim},), "
+                             f"got {omega.shape}")
+        if self.dim == 0:
+            return sys
+        updates = {}
+        for i, p in enumerate(self.params):
+            value = omega[i]
+            if p.field == BODY_MASS:
+                mass = updates.get(BODY_MASS, sys.body_mass)
+                updates[BODY_MASS] = mass.at[p.index].set(value.astype(mass.dtype))
+            else:
+                fr = updates.get(GEOM_FRICTION, sys.geom_friction)
+                rows = slice(None) if p.index == ALL_GEOMS else p.index
+                updates[GEOM_FRICTION] = fr.at[rows, 0].set(value.astype(fr.dtype))
+        return sys.replace(**updates)
+
+    def describe(self) -> str:
+        """One line per parameter: name, field[index], range, reference."""
+        lines = [f"{self.name} (env {self.env}, D={self.dim})"]
+        for p, lo, hi, ref in zip(self.params, self.low, self.high, self.reference):
+            where = f"{p.field}[{p.index}]" if p.field == BODY_MASS else \
+                f"{p.field}[{p.index}, 0]"
+            lines.append(f"  {p.name}: {where} in [{lo:g}, {hi:g}], reference {ref:g}")
+        return "\n".join(lines)
+
+
+# --- the benchmark's sets ---------------------------------------------------------------
+
+def _mass(name: str, body: int) -> Param:
+    return Param(name, BODY_MASS, body)
+
+
+def _friction(name: str, geom: int | str) -> Param:
+    return Param(name, GEOM_FRICTION, geom)
+
+
+_FLOOR = 0  # geom 0 is the floor in every Gymnasium locomotion XML used here
+
+# (name, env, [(param, low, high, reference), ...])
+_TABLE = [
+    ("ant1", "ant", [(_mass("torso_mass", 1), 0.1, 3.0, 0.33)]),
+    ("ant2", "ant", [(_mass("torso_mass", 1), 0.1, 3.0, 0.33),
+                     (_mass("front_left_leg_mass", 2), 0.01, 3.0, 0.04)]),
+    # body 4: the unnamed lower segment of the front-LEFT leg (M2TD3: "front right leg").
+    ("ant3", "ant", [(_mass("torso_mass", 1), 0.1, 3.0, 0.33),
+                     (_mass("front_left_leg_mass", 2), 0.01, 3.0, 0.04),
+                     (_mass("body4_mass", 4), 0.01, 3.0, 0.06)]),
+    ("halfcheetah1", "halfcheetah", [(_friction("world_friction", ALL_GEOMS), 0.1, 4.0, 0.4)]),
+    ("halfcheetah2", "halfcheetah", [(_friction("world_friction", ALL_GEOMS), 0.1, 4.0, 0.4),
+                                     (_mass("torso_mass", 1), 0.1, 7.0, 6.36)]),
+    ("halfcheetah3", "halfcheetah", [(_friction("world_friction", ALL_GEOMS), 0.1, 4.0, 0.4),
+                                     (_mass("torso_mass", 1), 0.1, 7.0, 6.36),
+                                     (_mass("bthigh_mass", 2), 0.1, 3.0, 1.53)]),
+    ("hopper1", "hopper", [(_friction("world_friction", _FLOOR), 0.1, 3.0, 1.0)]),
+    ("hopper2", "hopper", [(_friction("world_friction", _FLOOR), 0.1, 3.0, 1.0),
+                           (_mass("torso_mass", 1), 0.1, 3.0, 3.53)]),
+    ("hopper3", "hopper", [(_friction("world_friction", _FLOOR), 0.1, 3.0, 1.0),
+                           (_mass("torso_mass", 1), 0.1, 3.0, 3.53),
+                           (_mass("thigh_mass", 2), 0.1, 4.0, 3.93)]),
+    ("walker1", "walker2d", [(_friction("world_friction", _FLOOR), 0.1, 4.0, 0.7)]),
+    ("walker2", "walker2d", [(_friction("world_friction", _FLOOR), 0.1, 4.0, 0.7),
+                             (_mass("torso_mass", 1), 0.1, 5.0, 3.53)]),
+    ("walker3", "walker2d", [(_friction("world_friction", _FLOOR), 0.1, 4.0, 0.7),
+                             (_mass("torso_mass", 1), 0.1, 5.0, 3.53),
+                             (_mass("thigh_mass", 2), 0.1, 6.0, 3.93)]),
+    ("humanoidstandup1", "humanoidstandup", [(_mass("torso_mass", 1), 0.1, 16.0, 8.32)]),
+    ("humanoidstandup2", "humanoidstandup", [(_mass("torso_mass", 1), 0.1, 16.0, 8.32),
+                                             (_mass("right_foot_mass", 6), 0.1, 8.0, 1.77)]),
+    # right-foot range [0.1, 5.0] here, [0.1, 8.0] in set 2: as in the paper and M2TD3.
+    ("humanoidstandup3", "humanoidstandup", [(_mass("torso_mass", 1), 0.1, 16.0, 8.32),
+                                             (_mass("right_foot_mass", 6), 0.1, 5.0, 1.77),
+                                             (_mass("left_thigh_mass", 7), 0.1, 8.0, 4.53)]),
+]
+
+BASE_ENV_NAMES = ("ant", "halfcheetah", "hopper", "walker2d", "humanoidstandup")
+
+
+def _build(name, env, rows) -> UncertaintySet:
+    return UncertaintySet(
+        name=name, env=env,
+        params=tuple(r[0] for r in rows),
+        low=[r[1] for r in rows], high=[r[2] for r in rows], reference=[r[3] for r in rows])
+
+
+SETS: dict[str, UncertaintySet] = {name: _build(name, env, rows) for name, env, rows in _TABLE}
+SET_NAMES: tuple[str, ...] = tuple(SETS)
+_EMPTY = {env: _build(env, env, []) for env in BASE_ENV_NAMES}
+
+
+def uncertainty_set(name: str) -> UncertaintySet:
+    """The set called ``name`` (``"hopper3"``); a base env name gives its empty set (D = 0)."""
+    if name in SETS:
+        return SETS[name]
+    if name in _EMPTY:
+        return _EMPTY[name]
+    raise UnknownNameError(
+        f"unknown env or uncertainty set {name!r}; valid names: envs "
+        f"{', '.join(BASE_ENV_NAMES)}; sets {', '.join(SET_NAMES)}")

@@ -1,0 +1,547 @@
+"""Robust grid evaluation (the M2TD3 protocol): worst case and average over an uncertainty set.
+
+Protocol (``shared/design/ROBUST_BENCHMARK.md``, paper Section 6): the grid is
+``linspace(low, high, 10)`` per dimension (K = 10, 100, 1000 points); at every point k the
+deterministic policy plays ``episodes`` (30) episodes of up to ``episode_length`` (1000) steps;
+``R_k`` is the mean return at point k, the worst case is ``min_k R_k`` and the average is
+``mean_k R_k``. The nominal score (paper Table 1) is the mean of 30 episodes at the set's
+reference omega.
+
+Pure core: :func:`make_evaluator` returns an :class:`Evaluator` whose ``rollout`` plays a batch
+of (omega, key) slots in one ``lax.while_loop`` (``jax.vmap`` over slots inside; vmappable over
+runs' parameters) and whose ``returns`` lays the (point x episode) slots out in fixed-size
+chunks and maps over them (``lax.map``), so the whole evaluation is one jittable program of
+bounded memory. :func:`evaluate_grid` / :func:`evaluate_nominal` run the same chunks from a
+Python loop (progress bar) and summarise. Impure shell: :func:`evaluate_run_folder` and
+``python -m expectjax.evaluate run=FOLDER`` (eval.json, eval.csv).
+
+Choices worth knowing:
+
+* Episode ``e`` starts from the reset key ``jax.random.split(key, episodes)[e]`` at every
+  grid point (common random numbers): the points differ in physics only, not in initial
+  states, and the same holds across the runs evaluated together.
+* An episode stops counting at its first ``done`` (termination or the env's time limit) or
+  after ``episode_length`` steps; its state is then frozen, so a finished slot never feeds a
+  fallen robot's state back into the physics. The loop exits as soon as every slot of the
+  chunk is done (terminating envs such as Hopper at hard omegas finish early).
+* Chunks: ``chunk_size`` slots per policy per program call; the last chunk is padded by
+  repeating the last real slot and the padding is dropped. The default chunk comes from a
+  bytes-per-slot estimate (:func:`default_chunk_size`).
+* ``std`` is the per-point standard deviation over episodes (ddof = 0).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = [
+    "Evaluator",
+    "GridResult",
+    "NominalResult",
+    "make_evaluator",
+    "policy_fn",
+    "episode_keys",
+    "slot_layout",
+    "default_chunk_size",
+    "bytes_per_slot",
+    "summarize",
+    "evaluate_grid",
+    "evaluate_nominal",
+    "load_run_folder",
+    "evaluate_run_folder",
+    "EvalArgs",
+    "main",
+]
+
+DEFAULT_MEMORY_BYTES = 1 << 30  # the default chunk keeps the estimated live slot data under 1 GiB
+SLOT_BYTES_FACTOR = 16  # estimated peak bytes of one slot / bytes of its carried env state
+MAX_DEFAULT_CHUNK = 4096  # beyond this a CPU gains nothing and the progress bar stalls
+
+
+# ---------------------------------------------------------------------------------- pure core
+def policy_fn(trainer) -> Callable:
+    """``(actor_params, obs, head) -> env action``: the trainer's deterministic action, scaled
+    to the env's control range (no exploration noise)."""
+
+    def act(params, obs, head):
+        return trainer.scale_action(trainer.act(params, obs, head))
+
+    return act
+
+
+def episode_keys(key: jax.Array, episodes: int) -> jax.Array:
+    """The reset key of each episode index, shared by every grid point (common random numbers)."""
+    return jax.random.split(key, episodes)
+
+
+def _tree_where(cond, a, b):
+    def pick(x, y):
+        c = cond.reshape(cond.shape + (1,) * (x.ndim - cond.ndim))
+        return jnp.where(c, x, y)
+
+    return jax.tree_util.tree_map(pick, a, b)
+
+
+def slot_layout(omegas: jax.Array, episodes: int, key: jax.Array, chunk_size: int):
+    """The (point x episode) slots, point-major, padded and cut into chunks.
+
+    Returns ``(omegas (n_chunks, chunk_size, D), keys (n_chunks, chunk_size), n_slots)``; slot
+    ``s = k * episodes + e`` plays episode e at point k. Padding repeats the last real slot.
+    """
+    K = omegas.shape[0]
+    n = K * episodes
+    n_chunks = -(-n // chunk_size)
+    idx = jnp.minimum(jnp.arange(n_chunks * chunk_size), n - 1)
+    point, ep = idx // episodes, idx % episodes
+    keys = episode_keys(key, episodes)[ep]
+    om = jnp.asarray(omegas, jnp.float32)[point]
+    return (om.reshape((n_chunks, chunk_size) + om.shape[1:]), keys.reshape((n_chunks, chunk_size) + keys.shape[1:]), n)
+
+
+@dataclasses.dataclass(frozen=True)
+class Evaluator:
+    """Pure evaluation functions of one env and one policy function (see the module docstring).
+
+    ``rollout(params, head, omegas (S, D), keys (S,)) -> (S,)`` returns of one policy;
+    ``rollout_runs`` is the same vmapped over runs (params and head with a leading R axis);
+    ``returns(params, head, omegas (K, D), key, *, episodes, chunk_size) -> (K, episodes)`` is
+    the whole chunked evaluation of one policy (``returns_runs``: R policies, ``(R, K, E)``).
+    """
+
+    env: Any
+    act_fn: Callable
+    episode_length: int
+    rollout: Callable
+    rollout_runs: Callable
+
+    def returns(self, params, head, omegas, key, *, episodes: int, chunk_size: int):
+        return self._returns(self.rollout, params, head, omegas, key, episodes, chunk_size, axis=0)
+
+    def returns_runs(self, params, head, omegas, key, *, episodes: int, chunk_size: int):
+        return self._returns(self.rollout_runs, params, head, omegas, key, episodes, chunk_size, axis=1)
+
+    @staticmethod
+    def _returns(fn, params, head, omegas, key, episodes, chunk_size, axis):
+        om, ks, n = slot_layout(omegas, episodes, key, chunk_size)
+        out = jax.lax.map(lambda x: fn(params, head, x[0], x[1]), (om, ks))  # (n_chunks, [R,] C)
+        out = jnp.moveaxis(out, 0, axis)  # ([R,] n_chunks, C)
+        out = out.reshape(out.shape[:axis] + (-1,))[..., :n]
+        return out.reshape(out.shape[:-1] + (omegas.shape[0], episodes))
+
+
+def make_evaluator(env, act_fn: Callable, episode_length: Optional[int] = None) -> Evaluator:
+    """Evaluation functions for ``env`` and ``act_fn(params, obs, head) -> env action``.
+
+    ``episode_length`` caps the steps per episode (default: the env's own time limit); a
+    shorter cap is for cheap smoke tests, not for reported numbers.
+    """
+    T = int(env.episode_length if episode_length is None else episode_length)
+    if T < 1:
+        raise ValueError(f"episode_length must be >= 1; got {T}")
+    act_slots = jax.vmap(act_fn, in_axes=(None, 0, None))
+
+    def rollout(params, head, omegas, keys):
+        state = jax.vmap(env.reset)(keys, omegas)
+        n = omegas.shape[0]
+
+        def cond(carry):
+            t, _, _, alive = carry
+            return (t < T) & jnp.any(alive)
+
+        def body(carry):
+            t, state, ret, alive = carry
+            nxt = jax.vmap(env.step)(state, act_slots(params, state.obs, head))
+            ret = ret + jnp.where(alive, nxt.reward, 0.0)  # where, not *: a NaN reward must not leak
+            state = _tree_where(alive, nxt, state)
+            alive = alive & (nxt.done == 0)
+            return t + 1, state, ret, alive
+
+        carry = (jnp.zeros((), jnp.int32), state, jnp.zeros((n,), jnp.float32), jnp.ones((n,), bool))
+        return jax.lax.while_loop(cond, body, carry)[2]
+
+    rollout_runs = jax.vmap(rollout, in_axes=(0, 0, None, None))
+    return Evaluator(env=env, act_fn=act_fn, episode_length=T, rollout=rollout, rollout_runs=rollout_runs)
+
+
+def bytes_per_slot(env) -> int:
+    """Estimated peak bytes of one evaluation slot: SLOT_BYTES_FACTOR x its carried env state.
+
+    The carried state (``mjx.Data`` with its constraint arrays, obs, info) is measured with
+    ``jax.eval_shape``; one physics step's temporaries (Jacobians, solver arrays, the
+    pre- and post-step states alive together under the freezing select) are a small multiple
+    of it, taken as 16. Hopper: ~6.7 kB of state, ~107 kB per slot.
+    """
+    shape = jax.eval_shape(env.reset, jax.random.key(0), jnp.asarray(env.uset.reference, jnp.float32))
+    state = sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree_util.tree_leaves(shape))
+    return SLOT_BYTES_FACTOR * max(state, 1)
+
+
+def default_chunk_size(env, n_slots: int, n_runs: int = 1, memory_bytes: int = DEFAULT_MEMORY_BYTES) -> int:
+    """Slots per policy per program call: ``memory_bytes // (n_runs * bytes_per_slot)``, at most
+    MAX_DEFAULT_CHUNK, then balanced so the chunks are of equal size up to < n_chunks slots of padding."""
+    cap = max(1, min(MAX_DEFAULT_CHUNK, memory_bytes // (max(n_runs, 1) * bytes_per_slot(env))))
+    return balanced_chunk(n_slots, cap)
+
+
+def balanced_chunk(n_slots: int, cap: int) -> int:
+    """The smallest chunk that needs as few chunks as ``cap`` does (minimises padding)."""
+    n_chunks = -(-n_slots // max(1, cap))
+    return -(-n_slots // n_chunks)
+
+
+def summarize(returns: np.ndarray) -> dict:
+    """Per-point mean and std over episodes, worst = min_k R_k, average = mean_k R_k, argmin.
+
+    ``returns`` has shape ``(..., K, E)``; the leading axes (runs) are kept.
+    """
+    r = np.asarray(returns, np.float64)
+    mean = r.mean(axis=-1)
+    return {
+        "mean": mean,
+        "std": r.std(axis=-1),
+        "worst": mean.min(axis=-1),
+        "average": mean.mean(axis=-1),
+        "worst_index": mean.argmin(axis=-1),
+    }
+
+
+# ------------------------------------------------------------------------ chunked runner
+@dataclasses.dataclass
+class GridResult:
+    """Grid evaluation of one policy (no leading axis) or of R policies (leading axis R)."""
+
+    points: np.ndarray  # (K, D)
+    returns: np.ndarray  # ([R,] K, E) per-episode returns
+    mean: np.ndarray  # ([R,] K) R_k
+    std: np.ndarray  # ([R,] K)
+    worst: np.ndarray  # ([R,]) min_k R_k
+    average: np.ndarray  # ([R,]) mean_k R_k
+    worst_point: np.ndarray  # ([R,] D) the omega of the worst point
+    chunk_size: int
+    episode_length: int
+
+
+@dataclasses.dataclass
+class NominalResult:
+    omega: np.ndarray  # (D,) the set's reference
+    returns: np.ndarray  # ([R,] E)
+    mean: np.ndarray  # ([R,])
+    std: np.ndarray  # ([R,])
+
+
+_JIT_CACHE: dict = {}
+
+
+def _jitted_chunk(ev: Evaluator, batched: bool):
+    k = (id(ev), batched)
+    if k not in _JIT_CACHE or _JIT_CACHE[k][0] is not ev:
+        _JIT_CACHE[k] = (ev, jax.jit(ev.rollout_runs if batched else ev.rollout))
+    return _JIT_CACHE[k][1]
+
+
+def run_slots(ev: Evaluator, params, head, omegas, key, *, episodes: int, chunk_size: Optional[int] = None,
+              memory_bytes: int = DEFAULT_MEMORY_BYTES, progress: bool = False, desc: str = "eval"):
+    """Per-episode returns ``([R,] K, E)`` with one compiled chunk program called per chunk.
+
+    Same numbers as the pure ``ev.returns`` / ``ev.returns_runs`` (the same slot layout), plus
+    a tqdm bar over chunks. ``head`` of shape ``(R,)`` means R stacked policies; a scalar, one.
+    """
+    from tqdm.auto import tqdm
+
+    head = jnp.asarray(head, jnp.int32)
+    batched = head.ndim == 1
+    omegas = jnp.asarray(omegas, jnp.float32)
+    n_slots = omegas.shape[0] * episodes
+    if chunk_size is None:
+        chunk_size = default_chunk_size(ev.env, n_slots, head.shape[0] if batched else 1, memory_bytes)
+    om, ks, n = slot_layout(omegas, episodes, key, int(chunk_size))
+    fn = _jitted_chunk(ev, batched)
+    outs = []
+    for i in tqdm(range(om.shape[0]), desc=desc, unit="chunk", disable=not progress, dynamic_ncols=True):
+        outs.append(np.asarray(fn(params, head, om[i], ks[i])))
+    out = np.concatenate(outs, axis=-1)[..., :n]
+    return out.reshape(out.shape[:-1] + (omegas.shape[0], episodes)), int(chunk_size)
+
+
+def evaluate_grid(ev: Evaluator, params, head, *, points_per_dim: int = 10, episodes: int = 30, key=None,
+                  omegas=None, chunk_size: Optional[int] = None, memory_bytes: int = DEFAULT_MEMORY_BYTES,
+                  progress: bool = False) -> GridResult:
+    """The protocol on ``env.uset.grid(points_per_dim)`` (or on explicit ``omegas (K, D)``)."""
+    key = jax.random.key(0) if key is None else key
+    omegas = ev.env.uset.grid(points_per_dim) if omegas is None else omegas
+    points = np.asarray(omegas, np.float32)
+    returns, chunk = run_slots(ev, params, head, points, key, episodes=episodes, chunk_size=chunk_size,
+                               memory_bytes=memory_bytes, progress=progress, desc="grid")
+    s = summarize(returns)
+    return GridResult(points=points, returns=returns, mean=s["mean"], std=s["std"], worst=s["worst"],
+                      average=s["average"], worst_point=points[s["worst_index"]], chunk_size=chunk,
+                      episode_length=ev.episode_length)
+
+
+def evaluate_nominal(ev: Evaluator, params, head, *, episodes: int = 30, key=None,
+                     chunk_size: Optional[int] = None, progress: bool = False) -> NominalResult:
+    """``episodes`` episodes at the set's reference omega (paper Table 1: 30)."""
+    key = jax.random.key(0) if key is None else key
+    ref = np.asarray(ev.env.uset.reference, np.float32)
+    returns, _ = run_slots(ev, params, head, ref[None], key, episodes=episodes, chunk_size=chunk_size,
+                           progress=progress, desc="nominal")
+    returns = returns[..., 0, :]
+    return NominalResult(omega=ref, returns=returns, mean=returns.mean(-1), std=returns.std(-1))
+
+
+# ------------------------------------------------------------------------------ impure shell
+class EvalError(ValueError):
+    """Bad evaluation input: the message says what is wrong and what is accepted."""
+
+
+@dataclasses.dataclass
+class EvalArgs:
+    run: Optional[str] = None  # a finished output folder of `python -m expectjax.run` (required)
+    grid: int = 10  # points per dimension of the uncertainty set (protocol: 10)
+    episodes: int = 30  # episodes per grid point and at the nominal omega (protocol: 30)
+    chunk: Optional[int] = None  # slots per policy per program call (default: from a memory estimate)
+    seed: int = 0  # evaluation key: episode e starts from split(key(seed), episodes)[e] at every point
+    episode_length: Optional[int] = None  # cap on steps per episode (default: the env's 1000); for smoke tests
+    memory_mb: int = DEFAULT_MEMORY_BYTES >> 20  # memory budget of the default chunk
+    nominal_only: bool = False  # skip the grid (what Table 1 needs)
+    progress: bool = True  # tqdm bar over chunks (stderr)
+
+
+EVAL_FIELDS = tuple(f.name for f in dataclasses.fields(EvalArgs))
+USAGE = """usage: python -m expectjax.evaluate run=OUTPUT_FOLDER [grid=10] [episodes=30] [chunk=N] [seed=0]
+
+Evaluates every run of a finished training folder (one vmapped program) on its env's
+uncertainty set: per-point mean returns R_k, worst case min_k R_k, average mean_k R_k, and the
+nominal score at the reference omega. Writes eval.json and eval.csv into the folder.
+
+Keys (default):"""
+
+
+def parse_args(argv: Sequence[str]) -> EvalArgs:
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    argv = [a for a in argv if a.strip()]
+    for a in argv:
+        if "=" not in a or a.startswith("="):
+            raise EvalError(f"malformed argument {a!r}: write key=value, e.g. run=runs/hopper1-td3 grid=10")
+        k = a.split("=", 1)[0]
+        if k not in EVAL_FIELDS:
+            raise EvalError(f"unknown key {k!r}; accepted keys: {', '.join(EVAL_FIELDS)}")
+    try:
+        cfg = OmegaConf.merge(OmegaConf.structured(EvalArgs), OmegaConf.from_dotlist(argv))
+    except OmegaConfBaseException as e:
+        key = getattr(e, "full_key", None) or "?"
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise EvalError(f"bad value for {key!r}: {msg}") from None
+    args: EvalArgs = OmegaConf.to_object(cfg)
+    validate_args(args)
+    return args
+
+
+def validate_args(a: EvalArgs) -> None:
+    if not a.run:
+        raise EvalError("run= is required: the output folder of a finished `python -m expectjax.run`")
+    check_run_folder(a.run)
+    if a.grid < 2:
+        raise EvalError(f"grid must be >= 2 points per dimension (protocol: 10); got {a.grid}")
+    if a.episodes < 1:
+        raise EvalError(f"episodes must be >= 1 (protocol: 30); got {a.episodes}")
+    if a.chunk is not None and a.chunk < 1:
+        raise EvalError(f"chunk must be >= 1 slots; got {a.chunk}")
+    if a.episode_length is not None and a.episode_length < 1:
+        raise EvalError(f"episode_length must be >= 1; got {a.episode_length}")
+    if a.memory_mb < 1:
+        raise EvalError(f"memory_mb must be >= 1; got {a.memory_mb}")
+
+
+def check_run_folder(folder) -> Path:
+    p = Path(folder)
+    if not p.is_dir():
+        raise EvalError(f"run={str(folder)!r}: no such folder")
+    missing = [f for f in ("config.json", "runs.json") if not (p / f).is_file()]
+    if missing:
+        raise EvalError(f"run={str(folder)!r} is not a training output folder: missing {', '.join(missing)}")
+    runs = json.loads((p / "runs.json").read_text())
+    absent = [f"params/run{r['index']}_{r['name']}.msgpack" for r in runs
+              if not (p / "params" / f"run{r['index']}_{r['name']}.msgpack").is_file()]
+    if absent:
+        raise EvalError(f"run={str(folder)!r} is not finished: missing {', '.join(absent[:3])}"
+                        + (f" and {len(absent) - 3} more" if len(absent) > 3 else ""))
+    return p
+
+
+@dataclasses.dataclass
+class LoadedRuns:
+    config: Any
+    env: Any
+    trainer: Any
+    runs: list  # runs.json rows
+    actor: Any  # actor params stacked on a leading run axis
+    head: np.ndarray  # (R,) int32
+
+
+def load_run_folder(folder) -> LoadedRuns:
+    """Config, env, trainer and every run's actor parameters (stacked) of a training folder."""
+    from flax import serialization
+
+    from expectjax import config as config_lib
+    from expectjax.run import make_env
+    from expectjax.train import make_train
+
+    p = check_run_folder(folder)
+    config = config_lib.from_dict(json.loads((p / "config.json").read_text()))
+    runs = json.loads((p / "runs.json").read_text())
+    env = make_env(config)
+    trainer = make_train(config, env)
+    actors, heads = [], []
+    for r in runs:
+        blob = (p / "params" / f"run{r['index']}_{r['name']}.msgpack").read_bytes()
+        d = serialization.msgpack_restore(blob)
+        actors.append(d["actor"])
+        heads.append(int(np.asarray(d["head"])))
+    actor = jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *actors)
+    return LoadedRuns(config, env, trainer, runs, actor, np.asarray(heads, np.int32))
+
+
+def _set_dim(uset) -> int:
+    return int(np.asarray(uset.reference).reshape(-1).shape[0])
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _num(x) -> Optional[float]:
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+def evaluate_run_folder(folder, grid: int = 10, episodes: int = 30, *, seed: int = 0, chunk: Optional[int] = None,
+                        episode_length: Optional[int] = None, memory_mb: int = DEFAULT_MEMORY_BYTES >> 20,
+                        nominal_only: bool = False, progress: bool = True, write: bool = True) -> dict:
+    """Evaluates every run of a finished training folder and (``write``) writes eval.json and
+    eval.csv into it (atomically). Returns the eval.json dict.
+
+    The grid and the reference omega are evaluated together: one compiled program, all runs
+    vmapped. A base env with no uncertainty set (D = 0) gets the nominal evaluation only.
+    """
+    validate_args(EvalArgs(run=str(folder), grid=grid, episodes=episodes, chunk=chunk, seed=seed,
+                           episode_length=episode_length, memory_mb=memory_mb))
+    t0 = time.time()
+    loaded = load_run_folder(folder)
+    env, uset = loaded.env, loaded.env.uset
+    D = _set_dim(uset)
+    nominal_only = nominal_only or D == 0
+    names = list(getattr(uset, "names", ())) or [f"omega{i}" for i in range(D)]
+    ref = np.asarray(uset.reference, np.float32).reshape(D)
+    points = np.zeros((0, D), np.float32) if nominal_only else np.asarray(uset.grid(grid), np.float32).reshape(-1, D)
+    if D == 0 and progress:
+        print(f"expectjax.evaluate: env {loaded.config.env!r} has no uncertainty set: nominal evaluation only",
+              file=sys.stderr)
+    omegas = np.concatenate([points, ref[None]], axis=0)  # the reference last: one program for both
+    ev = make_evaluator(env, policy_fn(loaded.trainer), episode_length)
+    returns, chunk_used = run_slots(ev, loaded.actor, loaded.head, omegas, jax.random.key(seed), episodes=episodes,
+                                    chunk_size=chunk, memory_bytes=memory_mb << 20, progress=progress,
+                                    desc=f"eval {loaded.config.env}")
+    grid_ret, nom_ret = returns[:, :-1], returns[:, -1]  # (R, K, E), (R, E)
+    s = summarize(grid_ret) if not nominal_only else None
+    out_runs = []
+    for i, r in enumerate(loaded.runs):
+        row = {"index": r["index"], "seed": r["seed"], "alpha": r.get("alpha"), "name": r["name"],
+               "head": int(loaded.head[i]),
+               "nominal": {"mean": _num(nom_ret[i].mean()), "std": _num(nom_ret[i].std()), "episodes": episodes}}
+        if s is not None:
+            row.update({
+                "worst": _num(s["worst"][i]),
+                "average": _num(s["average"][i]),
+                "worst_point": points[s["worst_index"][i]].tolist(),
+                "per_point_mean": [_num(x) for x in s["mean"][i]],
+                "per_point_std": [_num(x) for x in s["std"][i]],
+            })
+        else:
+            row.update({"worst": None, "average": None, "worst_point": None, "per_point_mean": None, "per_point_std": None})
+        out_runs.append(row)
+    result = {
+        "run_folder": str(folder),
+        "env": loaded.config.env,
+        "algo": loaded.config.algo,
+        "dr": loaded.config.dr,
+        "nominal_only": bool(nominal_only),
+        "set": {"name": getattr(uset, "name", loaded.config.env), "names": names, "low": np.asarray(uset.low).tolist(),
+                "high": np.asarray(uset.high).tolist(), "reference": ref.tolist()},
+        "eval": {"grid": None if nominal_only else grid, "episodes": episodes, "seed": seed, "chunk": chunk_used,
+                 "episode_length": ev.episode_length, "points": int(points.shape[0]),
+                 "protocol": "R_k = mean return over episodes at grid point k; worst = min_k R_k; average = mean_k R_k; "
+                             "deterministic policy; episode e uses reset key split(key(seed), episodes)[e] at every point"},
+        "points": points.tolist(),
+        "runs": out_runs,
+        "wall_s": round(time.time() - t0, 2),
+    }
+    if write:
+        p = Path(folder)
+        _write_atomic(p / "eval.csv", _csv_text(result, grid_ret, nom_ret))
+        _write_atomic(p / "eval.json", json.dumps(result, indent=2))
+    return result
+
+
+def _csv_text(result: dict, grid_ret: np.ndarray, nom_ret: np.ndarray) -> str:
+    """One row per run x grid point (the nominal point alone when there is no grid)."""
+    names = result["set"]["names"]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["run", "seed", "alpha", *names, "mean_return", "std_return"])
+    for i, r in enumerate(result["runs"]):
+        alpha = "" if r["alpha"] is None else r["alpha"]
+        if result["nominal_only"]:
+            w.writerow([r["index"], r["seed"], alpha, *result["set"]["reference"], nom_ret[i].mean(), nom_ret[i].std()])
+            continue
+        for k, pt in enumerate(result["points"]):
+            w.writerow([r["index"], r["seed"], alpha, *[f"{x:.6g}" for x in pt], grid_ret[i, k].mean(), grid_ret[i, k].std()])
+    return buf.getvalue()
+
+
+def _help() -> str:
+    lines = [USAGE]
+    for f in dataclasses.fields(EvalArgs):
+        lines.append(f"  {f.name}={f.default}")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if any(a in ("-h", "--help", "help") for a in argv):
+        print(_help())
+        return 0
+    try:
+        a = parse_args(argv)
+    except EvalError as e:
+        print(f"expectjax.evaluate: error: {e}", file=sys.stderr)
+        return 2
+    res = evaluate_run_folder(a.run, a.grid, a.episodes, seed=a.seed, chunk=a.chunk, episode_length=a.episode_length,
+                              memory_mb=a.memory_mb, nominal_only=a.nominal_only, progress=a.progress)
+    for r in res["runs"]:
+        msg = f"{r['name']}: nominal {r['nominal']['mean']:.2f}"
+        if r["worst"] is not None:
+            msg += f", worst {r['worst']:.2f} at {r['worst_point']}, average {r['average']:.2f}"
+        print(msg)
+    print(f"wrote {Path(a.run) / 'eval.json'} and eval.csv ({res['wall_s']} s)", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,59 @@
+"""Shared, session-scoped compiled programs: every jit below is traced once per test session."""
+
+import os
+
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=true")
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from expectjax import config as config_lib
+from expectjax.toy import PointMass
+from expectjax.train import make_train
+
+TOY = dict(
+    env="pointmass", steps=6000, num_envs=4, learning_starts=1000, train_freq=100, gradient_steps=100,
+    hidden=[32, 32], buffer_size=10_000, batch_size=64, actor_lr=1e-3, critic_lr=1e-3, chunk_steps=1000,
+)
+
+
+def toy_config(**kw):
+    return config_lib.make(**{**TOY, **kw})
+
+
+class Compiled:
+    """A trainer with its jitted, vmapped init and chunk, and a trace counter on chunk."""
+
+    def __init__(self, config, env=None):
+        self.config = config
+        self.env = env or PointMass()
+        self.trainer = make_train(config, self.env)
+        self.traces = 0
+
+        def chunk(ts, it0, n):
+            self.traces += 1
+            return self.trainer.chunk(ts, it0, n)
+
+        self.init = jax.jit(jax.vmap(self.trainer.init))
+        self.chunk = jax.jit(jax.vmap(chunk, in_axes=(0, None, None)))
+
+    def start(self, seeds, alphas=None):
+        keys = jnp.stack([jax.random.key(s) for s in seeds])
+        alphas = jnp.asarray(alphas if alphas is not None else [0.5] * len(seeds), jnp.float32)
+        return self.init(keys, alphas)
+
+
+@pytest.fixture(scope="session")
+def toy_expectrl():
+    return Compiled(toy_config(algo="expectrl"))
+
+
+@pytest.fixture(scope="session")
+def toy_td3():
+    return Compiled(toy_config(algo="td3"))
+
+
+@pytest.fixture(scope="session")
+def toy_auto():
+    return Compiled(toy_config(algo="auto"))
