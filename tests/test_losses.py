@@ -7,7 +7,13 @@ import pytest
 
 from expectjax import losses
 
-jax.config.update("jax_numpy_rank_promotion", "raise")
+pytestmark = pytest.mark.usefixtures("strict_ranks")
+
+
+@pytest.fixture
+def strict_ranks():
+    with jax.numpy_rank_promotion("raise"):
+        yield
 
 
 def test_expectile_loss_hand_values():
