@@ -85,11 +85,19 @@ def _paper() -> dict[str, Any]:
 
 PRESETS: dict[str, Callable[[], dict[str, Any]]] = {"paper": _paper, "smoke": _smoke}
 FIELDS = tuple(f.name for f in dataclasses.fields(Config))
+INT_FIELDS = tuple(f.name for f in dataclasses.fields(Config) if f.type in ("int", "Optional[int]", int))
 
 
 def _normalise(arg: str) -> str:
     """``alpha=0.2,0.3`` is the natural way to write a sweep; OmegaConf wants ``[0.2,0.3]``."""
     key, sep, value = arg.partition("=")
+    if sep and key in INT_FIELDS:  # steps=1e6 and steps=1_000_000 mean an integer
+        try:
+            f = float(value)
+            if f.is_integer():
+                return f"{key}={int(f)}"
+        except ValueError:
+            pass
     if sep and key in ("alpha", "arms", "hidden") and value not in ("null", "") and not value.startswith("["):
         return f"{key}=[{value}]"
     return arg

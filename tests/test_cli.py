@@ -1,0 +1,70 @@
+"""The command line: bad input fails cleanly; a tiny run writes a complete, readable folder."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from expectjax import run
+
+TINY = ["env=pointmass", "steps=2000", "learning_starts=500", "hidden=16,16", "num_envs=4",
+        "chunk_steps=500", "buffer_size=5000", "batch_size=32", "progress=false"]
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["foo=1"], "unknown key 'foo'"),
+        (["seeds=abc"], "seeds"),
+        (["alpha=1.5"], "(0, 1)"),
+        (["alpha=0"], "(0, 1)"),
+        (["env=cartpole"], "accepted: ant"),
+        (["algo=sac"], "accepted: td3"),
+        (["seeds=0"], "seeds must be >= 1"),
+        (["hopper"], "malformed override"),
+        (["algo=td3", "alpha=0.3"], "expectrl only"),
+        (["algo=auto", "env=hopper3", "dr=true"], "Section 4.4"),
+        (["env=hopper", "dr=true"], "robust set"),
+        (["preset=huge"], "accepted: paper, smoke"),
+        (["train_freq=100", "num_envs=3"], "multiple of num_envs"),
+    ],
+)
+def test_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, args, needle):
+    out = tmp_path / "out"
+    assert run.main(args + [f"out={out}"]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1, err
+    assert not out.exists()
+
+
+def test_existing_folder_needs_overwrite(tmp_path, capsys):
+    (tmp_path / "keep.txt").write_text("x")
+    assert run.main(TINY + [f"out={tmp_path}"]) == 2
+    assert "overwrite=true" in capsys.readouterr().err
+
+
+def test_help(capsys):
+    assert run.main(["--help"]) == 0
+    assert "alpha=None" in capsys.readouterr().out
+
+
+def test_sweep_writes_a_complete_folder(tmp_path):
+    out = tmp_path / "sweep"
+    assert run.main(TINY + ["alpha=0.2,0.5", "seeds=2", f"out={out}"]) == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["alpha"] == [0.2, 0.5] and cfg["env"] == "pointmass"
+    runs = json.loads((out / "runs.json").read_text())
+    assert [(r["seed"], r["alpha"]) for r in runs] == [(0, 0.2), (1, 0.2), (0, 0.5), (1, 0.5)]
+    rows = [json.loads(l) for l in (out / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) == 4 * 4  # 4 chunks x 4 runs
+    assert rows[-1]["step"] == 2000 and rows[-1]["return"] is not None
+    assert list((out / "tb").iterdir())
+    params = sorted(p.name for p in (out / "params").iterdir())
+    assert params == ["run0_seed0_alpha0.2.msgpack", "run1_seed1_alpha0.2.msgpack", "run2_seed0_alpha0.5.msgpack", "run3_seed1_alpha0.5.msgpack"]
+    from flax import serialization
+
+    blob = serialization.msgpack_restore((out / "params" / params[0]).read_bytes())
+    assert {"actor", "critic", "head"} <= set(blob)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs"] == 4 and summary["steps_per_run"] == 2000
