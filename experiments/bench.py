@@ -1,0 +1,182 @@
+"""Training (and evaluation) throughput of expectjax: one table, one JSON.
+
+    python experiments/bench.py                       # hopper3 and ant3, R in {1,10,40,200}, num_envs in {1,10,100}
+    python experiments/bench.py --envs hopper3 --runs 1,40 --num-envs 1,100 --iters 20
+    python experiments/bench.py --quick               # tiny, for a CPU
+
+Each configuration trains ExpectRL (paper hyperparameters, UTD 1: train_freq = gradient_steps =
+100) with learning on from the first iteration, so every timed iteration collects 100
+transitions per run and takes 100 gradient steps per run. The naive configuration (R = 1,
+num_envs = 1) always runs first and every row is also given as a ratio to it. Timings are
+wall-clock after a warm-up chunk (whose time, compile included, is reported as compile_s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def _peak_bytes():
+    import jax
+
+    try:
+        stats = jax.local_devices()[0].memory_stats() or {}
+    except Exception:  # CPU backends may not report
+        stats = {}
+    return stats.get("peak_bytes_in_use")
+
+
+def bench_train(env_name: str, runs: int, num_envs: int, iters: int, hidden, extra: dict) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from expectjax import config as config_lib
+    from expectjax.run import make_env
+    from expectjax.train import make_train
+
+    c = config_lib.make(
+        env=env_name, algo="expectrl", alpha=[0.3], seeds=runs, num_envs=num_envs, learning_starts=0,
+        steps=100 * (iters + 1), hidden=hidden, progress=False, tensorboard=False, **extra,
+    )
+    env = make_env(c)
+    tr = make_train(c, env)
+    keys = jnp.stack([jax.random.key(s) for s in range(runs)])
+    alphas = jnp.full((runs,), 0.3, jnp.float32)
+    state = jax.jit(jax.vmap(tr.init))(keys, alphas)
+    chunk = jax.jit(jax.vmap(tr.chunk, in_axes=(0, None, None)), donate_argnums=0)
+    t0 = time.perf_counter()
+    state, m = chunk(state, 0, 1)
+    jax.block_until_ready(state)
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    state, m = chunk(state, 1, iters)
+    jax.block_until_ready(state)
+    dt = time.perf_counter() - t0
+    steps_total = runs * c.train_freq * iters
+    return {
+        "kind": "train", "env": env_name, "runs": runs, "num_envs": num_envs, "iters": iters,
+        "hidden": list(hidden), "compile_s": round(compile_s, 2), "time_s": round(dt, 3),
+        "env_steps_per_s_total": steps_total / dt, "env_steps_per_s_per_run": steps_total / dt / runs,
+        "grad_steps_per_s_total": runs * c.gradient_steps * iters / dt,
+        "ms_per_iteration": 1000 * dt / iters, "peak_bytes_so_far": _peak_bytes(),
+        "finite": bool(jnp.isfinite(m["critic_loss"]).all()), **{f"cfg_{k}": v for k, v in extra.items()},
+    }
+
+
+def bench_eval(env_name: str, points: int, episodes: int, hidden, chunk: int | None, params_path: str | None = None) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from expectjax import config as config_lib
+    from expectjax import evaluate
+    from expectjax.run import make_env
+    from expectjax.train import make_train
+
+    c = config_lib.make(env=env_name, algo="expectrl", hidden=hidden, progress=False)
+    env = make_env(c)
+    tr = make_train(c, env)
+    st = jax.jit(tr.init)(jax.random.key(0), jnp.float32(0.3))
+    ppd = round(points ** (1 / max(len(env.uset.reference), 1)))
+    ev = evaluate.make_evaluator(env, evaluate.policy_fn(tr))
+    if params_path:  # a trained policy: episodes last as long as they do in real use
+        from flax import serialization
+
+        blob = serialization.msgpack_restore(Path(params_path).read_bytes())
+        actor = jax.tree_util.tree_map(jnp.asarray, blob["actor"])
+    else:
+        actor = st.actor
+    t0 = time.perf_counter()
+    res = evaluate.evaluate_grid(ev, actor, 0, points_per_dim=ppd, episodes=episodes, key=jax.random.key(1), chunk_size=chunk)
+    dt = time.perf_counter() - t0
+    steps = int(res.points.shape[0]) * episodes * env.episode_length
+    return {
+        "kind": "eval", "env": env_name, "points": int(res.points.shape[0]), "episodes": episodes, "time_s": round(dt, 2),
+        "policy": params_path or "random init", "chunk_size": res.chunk_size,
+        "env_steps_per_s_if_all_1000": steps / dt, "peak_bytes_so_far": _peak_bytes(),
+        "worst": float(res.worst), "average": float(res.average),
+    }
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--envs", default="hopper3,ant3")
+    p.add_argument("--runs", default="1,10,40,200")
+    p.add_argument("--num-envs", default="1,10,100")
+    p.add_argument("--iters", type=int, default=20)
+    p.add_argument("--hidden", default="400,300")
+    p.add_argument("--solver-iterations", type=int, default=None)
+    p.add_argument("--ls-iterations", type=int, default=None)
+    p.add_argument("--eval", action="store_true", help="also time the 1000-point x 30-episode grid (first env)")
+    p.add_argument("--eval-points", type=int, default=1000)
+    p.add_argument("--eval-episodes", type=int, default=30)
+    p.add_argument("--eval-chunk", type=int, default=None)
+    p.add_argument("--eval-params", default=None, help="a params/run*.msgpack of a trained policy (else random init)")
+    p.add_argument("--quick", action="store_true", help="tiny sizes for a CPU")
+    p.add_argument("--out", default="experiments/results/bench.json")
+    a = p.parse_args(argv)
+    import jax
+
+    envs_ = a.envs.split(",")
+    runs = [int(x) for x in a.runs.split(",")]
+    nes = [int(x) for x in a.num_envs.split(",")]
+    hidden = [int(x) for x in a.hidden.split(",")]
+    extra = {k: v for k, v in dict(solver_iterations=a.solver_iterations, ls_iterations=a.ls_iterations).items() if v is not None}
+    if a.quick:
+        envs_, runs, nes, a.iters, hidden = envs_[:1], [1, 2], [1, 10], 2, [32, 32]
+        a.eval_points, a.eval_episodes = 8, 2
+    rows = []
+    configs = [(e, 1, 1) for e in envs_] + [(e, r, n) for e in envs_ for r in runs for n in nes if (r, n) != (1, 1)]
+    for e, r, n in configs:
+        try:
+            row = bench_train(e, r, n, a.iters if n > 1 else max(2, a.iters // 4), hidden, extra)
+        except Exception as ex:  # e.g. out of memory: record and go on
+            row = {"kind": "train", "env": e, "runs": r, "num_envs": n, "error": f"{type(ex).__name__}: {str(ex)[:300]}"}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    if a.eval:
+        try:
+            row = bench_eval(envs_[0], a.eval_points, a.eval_episodes, hidden, a.eval_chunk, a.eval_params)
+        except Exception as ex:
+            row = {"kind": "eval", "env": envs_[0], "error": f"{type(ex).__name__}: {str(ex)[:300]}"}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    naive = {r["env"]: r for r in rows if r.get("kind") == "train" and r["runs"] == 1 and r["num_envs"] == 1 and "error" not in r}
+    for r in rows:
+        if r.get("kind") == "train" and "error" not in r and r["env"] in naive:
+            r["x_naive_total"] = r["env_steps_per_s_total"] / naive[r["env"]]["env_steps_per_s_total"]
+    meta = {
+        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "device": str(jax.devices()[0]),
+        "device_kind": getattr(jax.devices()[0], "device_kind", "?"), "jax": jax.__version__, "hidden": hidden, "extra": extra,
+    }
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(a.out).with_suffix(".tmp")
+    tmp.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+    os.replace(tmp, a.out)
+    print(f"\n{meta['device_kind']}  jax {meta['jax']}  {meta['date']}")
+    print(f"{'env':10} {'R':>4} {'nenv':>5} {'compile s':>9} {'ms/iter':>8} {'steps/s total':>14} {'per run':>9} {'x naive':>8} {'peak GB':>8}")
+    for r in rows:
+        if r.get("kind") != "train":
+            continue
+        if "error" in r:
+            print(f"{r['env']:10} {r['runs']:>4} {r['num_envs']:>5}  ERROR {r['error'][:80]}")
+            continue
+        pk = r["peak_bytes_so_far"]
+        print(f"{r['env']:10} {r['runs']:>4} {r['num_envs']:>5} {r['compile_s']:>9.1f} {r['ms_per_iteration']:>8.1f} "
+              f"{r['env_steps_per_s_total']:>14,.0f} {r['env_steps_per_s_per_run']:>9,.0f} {r.get('x_naive_total', float('nan')):>8.1f} "
+              f"{(pk or 0) / 1e9:>8.2f}")
+    for r in rows:
+        if r.get("kind") == "eval":
+            print("eval:", json.dumps(r))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
