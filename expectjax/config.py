@@ -59,6 +59,16 @@ class Config:
     overwrite: bool = False  # allow writing into an existing output folder
     progress: bool = True  # show a progress bar
     tensorboard: bool = True  # also write TensorBoard event files
+    # --- long runs: checkpoints, resume, guards -------------------------------------------
+    ckpt_every: int = 100_000  # env steps per run between orbax checkpoints (0: only the final one)
+    ckpt_keep: int = 2  # checkpoints kept
+    resume: Optional[str] = None  # resume=FOLDER continues a killed run from its last checkpoint, with its saved config
+    memory_limit_gb: Optional[float] = None  # device memory to plan for (None: what the device reports)
+    # --- robust evaluation ---------------------------------------------------------------------
+    eval: bool = False  # evaluate on the set's grid (and nominally) at the end: eval.json, eval.csv
+    eval_every: int = 0  # also every this many env steps during training: evals.jsonl (0: never)
+    eval_grid: int = 10  # grid points per dimension (10 / 100 / 1000 points for 1-D / 2-D / 3-D sets)
+    eval_episodes: int = 30  # episodes per grid point
 
 
 def _smoke() -> dict[str, Any]:
@@ -74,6 +84,7 @@ def _smoke() -> dict[str, Any]:
         buffer_size=30_000,
         hidden=[64, 64],
         chunk_steps=5_000,
+        ckpt_every=0,
         actor_lr=1e-3,
         critic_lr=1e-3,
     )
@@ -214,6 +225,17 @@ def validate(c: Config) -> None:
             "episodes, and with domain randomisation a return change mostly reflects the new physics "
             "omega, not the head (paper, Section 4.4); use algo=expectrl dr=true instead"
         )
+    for k in ("ckpt_every", "eval_every"):
+        if getattr(c, k) < 0:
+            raise ConfigError(f"{k} must be >= 0 (0 disables); got {getattr(c, k)}")
+        if getattr(c, k) % c.chunk_steps:
+            raise ConfigError(f"{k} ({getattr(c, k)}) must be a multiple of chunk_steps ({c.chunk_steps})")
+    if c.ckpt_keep < 1:
+        raise ConfigError(f"ckpt_keep must be >= 1; got {c.ckpt_keep}")
+    if c.eval_grid < 2 or c.eval_episodes < 1:
+        raise ConfigError(f"eval_grid must be >= 2 and eval_episodes >= 1; got {c.eval_grid}, {c.eval_episodes}")
+    if c.memory_limit_gb is not None and c.memory_limit_gb <= 0:
+        raise ConfigError(f"memory_limit_gb must be > 0; got {c.memory_limit_gb}")
     if c.chunk_steps % c.train_freq:
         raise ConfigError(f"chunk_steps ({c.chunk_steps}) must be a multiple of train_freq ({c.train_freq})")
 

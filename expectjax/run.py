@@ -120,6 +120,60 @@ def _finite_or_none(x: float) -> Optional[float]:
     return None if not np.isfinite(x) else float(x)
 
 
+class NonFiniteError(RuntimeError):
+    """A run produced a non-finite loss or parameter."""
+
+
+class MemoryPlanError(ConfigError):
+    """The configuration cannot fit in device memory."""
+
+
+def _bytes(tree) -> int:
+    import jax
+
+    return int(sum(np.prod(x.shape) * (8 if str(x.dtype).startswith("key") else x.dtype.itemsize)
+                   for x in jax.tree_util.tree_leaves(tree)))
+
+
+def available_bytes(c: Config) -> tuple[int, str]:
+    """Memory to plan for: memory_limit_gb, else what the device reports, else host RAM."""
+    import jax
+
+    if c.memory_limit_gb is not None:
+        return int(c.memory_limit_gb * 2**30), "memory_limit_gb"
+    try:
+        stats = jax.local_devices()[0].memory_stats() or {}
+    except Exception:
+        stats = {}
+    if "bytes_limit" in stats:
+        return int(stats["bytes_limit"]) - int(stats.get("bytes_in_use", 0)), f"{jax.local_devices()[0].device_kind} free memory"
+    return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")), "host RAM"
+
+
+def plan_memory(c: Config, abstract_state, n_runs: int) -> dict:
+    """The state's exact size (from jax.eval_shape, nothing allocated) plus an estimate of the
+    update's workspace; raises MemoryPlanError if it cannot fit."""
+    replay_b = _bytes(abstract_state.replay)
+    env_b = _bytes(abstract_state.env_state)
+    total_state = _bytes(abstract_state)
+    nets_b = total_state - replay_b - env_b
+    width = sum(c.hidden) + 2 * max(c.hidden)
+    work_b = n_runs * (c.batch_size * width * 4 * 64 + 4 * nets_b // max(n_runs, 1) // 8)
+    estimate = int(1.1 * total_state + work_b)
+    avail, source = available_bytes(c)
+    plan = {"estimate_bytes": estimate, "replay_bytes": replay_b, "networks_and_optimiser_bytes": nets_b,
+            "env_state_bytes": env_b, "workspace_bytes": work_b, "available_bytes": avail, "available_source": source}
+    if estimate > 0.9 * avail:
+        gib = 2**30
+        raise MemoryPlanError(
+            f"estimated memory {estimate / gib:.2f} GiB (replay buffers {replay_b / gib:.2f}, networks and "
+            f"optimisers {nets_b / gib:.2f}, env states {env_b / gib:.2f}, workspace {work_b / gib:.2f}) exceeds 90% of "
+            f"the {avail / gib:.2f} GiB available ({source}) for {n_runs} runs; lower the runs per program "
+            f"(seeds, alpha), buffer_size, num_envs or hidden"
+        )
+    return plan
+
+
 class Session:
     """Everything impure of one invocation: the compiled program, the loop, the files."""
 
@@ -135,10 +189,48 @@ class Session:
         self.trainer = make_train(c, self.env)
         keys = jnp.stack([jax.random.key(s.seed) for s in self.specs])
         alphas = jnp.asarray([0.5 if s.alpha is None else s.alpha for s in self.specs], jnp.float32)
-        self._init = jax.jit(jax.vmap(self.trainer.init))
+        init = jax.vmap(self.trainer.init)
+        self.memory_plan = plan_memory(c, jax.eval_shape(init, keys, alphas), len(self.specs))
+        self._abstract = (init, keys, alphas)
         self._chunk = jax.jit(jax.vmap(self.trainer.chunk, in_axes=(0, None, None)), donate_argnums=0)
-        self.state = self._init(keys, alphas)
+        self.state = jax.jit(init)(keys, alphas)
         self.it = 0
+        self.ckpt = None
+
+    # ------------------------------------------------------------------ checkpoints
+    def open_checkpoints(self):
+        from expectjax.checkpoint import Checkpointer
+
+        if self.ckpt is None:
+            self.ckpt = Checkpointer(self.out / "checkpoints", keep=self.c.ckpt_keep)
+        return self.ckpt
+
+    def save_checkpoint(self) -> None:
+        self.open_checkpoints().save(self.it * self.c.train_freq, self.state, {"it": self.it})
+
+    def restore(self) -> int:
+        """Loads the newest good checkpoint; returns its step (0 and a fresh start if none)."""
+        import jax
+
+        init, keys, alphas = self._abstract
+        got = self.open_checkpoints().restore_latest(jax.eval_shape(init, keys, alphas))
+        if got is None:
+            return 0
+        step, state, meta = got
+        self.state, self.it = state, int(meta["it"])
+        _truncate_jsonl(self.out / "metrics.jsonl", step)
+        _truncate_jsonl(self.out / "evals.jsonl", step)
+        return step
+
+    # ------------------------------------------------------------------ the loop
+    def check_finite(self, m: dict, step: int) -> None:
+        bad = np.nonzero(~np.asarray(m["finite"], bool))[0]
+        if bad.size:
+            names = ", ".join(f"run {self.specs[i].index} (seed {self.specs[i].seed}, alpha {self.specs[i].alpha})" for i in bad)
+            good = self.ckpt.steps() if self.ckpt is not None else []
+            where = f"the last good checkpoint is step {good[-1]} in {self.out / 'checkpoints'} (resume=" \
+                    f"{self.out} continues from it)" if good else "no checkpoint was written yet"
+            raise NonFiniteError(f"non-finite loss or parameters in {names} at step {step}; stopped; {where}")
 
     def train(self, progress: bool = True) -> dict:
         import jax
@@ -153,21 +245,28 @@ class Session:
 
             writer = SummaryWriter(str(out / "tb"))
         last_return = np.full(len(specs), np.nan)
-        t0 = time.time()
+        t0, it_start = time.time(), self.it
         t_compiled = None
-        bar = tqdm(total=total_iters * c.train_freq, unit="step", disable=not progress, desc=f"{c.env} {c.algo}", dynamic_ncols=True)
+        kill_after = int(os.environ.get("EXPECTJAX_TEST_KILL_AFTER_CHUNKS", "0"))  # fault injection for tests
+        bar = tqdm(total=total_iters * c.train_freq, initial=self.it * c.train_freq, unit="step", disable=not progress,
+                   desc=f"{c.env} {c.algo}", dynamic_ncols=True)
+        n_chunks = 0
         with open(out / "metrics.jsonl", "a") as log:
             while self.it < total_iters:
                 n = min(chunk_iters, total_iters - self.it)
                 self.state, m = self._chunk(self.state, self.it, n)
                 m = jax.device_get(m)  # the one host sync per chunk
+                step = (self.it + n) * c.train_freq
+                self.check_finite(m, step)
                 self.it += n
+                n_chunks += 1
                 if t_compiled is None:
                     t_compiled = time.time()
-                step = self.it * c.train_freq
                 for s in specs:
                     row = {"step": step, "run": s.index, "seed": s.seed, "alpha": s.alpha, "time": round(time.time() - t0, 3)}
                     for k, v in m.items():
+                        if k == "finite":
+                            continue
                         v = np.asarray(v[s.index])
                         row[k] = v.tolist() if v.ndim else _finite_or_none(float(v))
                     log.write(json.dumps(row) + "\n")
@@ -181,25 +280,58 @@ class Session:
                 log.flush()
                 rets = np.asarray(m["return"], np.float64)
                 last_return = np.where(np.isfinite(rets), rets, last_return)
+                if c.eval_every and step % c.eval_every == 0 and self.it < total_iters:
+                    self.evaluate_now(step)
+                if c.ckpt_every and step % c.ckpt_every == 0 and self.it < total_iters:
+                    self.save_checkpoint()
+                if kill_after and n_chunks >= kill_after:
+                    os.kill(os.getpid(), 9)
                 bar.update(n * c.train_freq)
                 elapsed = max(time.time() - t0, 1e-9)
                 bar.set_postfix(
-                    {"steps/s": f"{step * len(specs) / elapsed:,.0f}", "return": f"{np.nanmean(last_return):.1f}" if np.isfinite(last_return).any() else "-"},
+                    {"steps/s": f"{(self.it - it_start) * c.train_freq * len(specs) / elapsed:,.0f}",
+                     "return": f"{np.nanmean(last_return):.1f}" if np.isfinite(last_return).any() else "-"},
                     refresh=False,
                 )
         bar.close()
         if writer is not None:
             writer.close()
+        self.save_checkpoint()  # the final state: resume of a finished run is a no-op
         wall = time.time() - t0
-        summary = {
+        done_steps = (self.it - it_start) * c.train_freq
+        return {
             "runs": len(specs),
             "steps_per_run": self.it * c.train_freq,
+            "steps_this_session": done_steps,
             "wall_s": round(wall, 2),
             "first_chunk_s (compile + 1 chunk)": round((t_compiled or time.time()) - t0, 2),
-            "env_steps_per_s_total": round(self.it * c.train_freq * len(specs) / wall, 1),
+            "env_steps_per_s_total": round(done_steps * len(specs) / max(wall, 1e-9), 1),
             "final_return": {s.name: _finite_or_none(last_return[s.index]) for s in specs},
+            "memory_plan": self.memory_plan,
         }
-        return summary
+
+    def evaluate_now(self, step: int) -> None:
+        """The robust grid (and the nominal point) for every run's current policy: evals.jsonl."""
+        import jax
+
+        from expectjax import evaluate
+
+        c = self.c
+        if not hasattr(self, "_evaluator"):
+            self._evaluator = evaluate.make_evaluator(self.env, evaluate.policy_fn(self.trainer))
+        heads = jax.vmap(self.trainer.policy_head)(self.state)
+        D = len(np.asarray(self.env.uset.reference))
+        nom = evaluate.evaluate_nominal(self._evaluator, self.state.actor, heads, episodes=c.eval_episodes)
+        grid = None
+        if D:
+            grid = evaluate.evaluate_grid(self._evaluator, self.state.actor, heads, points_per_dim=c.eval_grid, episodes=c.eval_episodes)
+        with open(self.out / "evals.jsonl", "a") as f:
+            for s in self.specs:
+                row = {"step": step, "run": s.index, "seed": s.seed, "alpha": s.alpha,
+                       "nominal": _finite_or_none(nom.mean[s.index]),
+                       "worst": None if grid is None else _finite_or_none(grid.worst[s.index]),
+                       "average": None if grid is None else _finite_or_none(grid.average[s.index])}
+                f.write(json.dumps(row) + "\n")
 
     def save_params(self) -> None:
         import jax
@@ -214,6 +346,43 @@ class Session:
             tmp.write_bytes(blob)
             os.replace(tmp, tmp.with_suffix(""))
 
+    def close(self) -> None:
+        if self.ckpt is not None:
+            self.ckpt.close()
+
+
+def _truncate_jsonl(path: Path, step: int) -> None:
+    """Drops rows logged after ``step`` (they belong to the lost part of a killed run)."""
+    if not path.exists():
+        return
+    keep = [l for l in path.read_text().splitlines() if l.strip() and json.loads(l)["step"] <= step]
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("".join(l + "\n" for l in keep))
+    os.replace(tmp, path)
+
+
+def _resume_config(argv: list[str]) -> tuple[Config, Path]:
+    folder = None
+    rest = []
+    for a in argv:
+        if a.startswith("resume="):
+            folder = a.split("=", 1)[1]
+        else:
+            rest.append(a)
+    allowed = {"progress", "tensorboard"}
+    bad = [a for a in rest if a.split("=", 1)[0] not in allowed]
+    if bad:
+        raise ConfigError(f"resume= takes the run's saved config; only {sorted(allowed)} may be given with it, got {bad}")
+    p = Path(folder or "")
+    if not folder or not (p / "config.json").is_file():
+        raise ConfigError(f"resume={folder!r}: not a run folder (no config.json in it)")
+    d = json.loads((p / "config.json").read_text())
+    for a in rest:
+        k, v = a.split("=", 1)
+        d[k] = v.lower() in ("1", "true", "yes")
+    d["resume"] = str(p)
+    return config_lib.from_dict(d), p
+
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -221,8 +390,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(_help())
         return 0
     try:
-        c = config_lib.parse(argv)
-        out = prepare_out(c)
+        if any(a.startswith("resume=") for a in argv):
+            c, out = _resume_config(argv)
+        else:
+            c = config_lib.parse(argv)
+            out = prepare_out(c)
     except ConfigError as e:
         print(f"expectjax.run: error: {e}", file=sys.stderr)
         return 2
@@ -230,17 +402,37 @@ def main(argv: Sequence[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     try:
         session = Session(c, out)
+    except MemoryPlanError as e:
+        if created:
+            shutil.rmtree(out, ignore_errors=True)
+        print(f"expectjax.run: error: {e}", file=sys.stderr)
+        return 2
     except BaseException:
         if created:
             shutil.rmtree(out, ignore_errors=True)
         raise
-    write_json_atomic(out / "config.json", dataclasses.asdict(c))
-    write_json_atomic(out / "runs.json", [dataclasses.asdict(s) | {"name": s.name} for s in session.specs])
+    if c.resume:
+        step = session.restore()
+        print(f"expectjax: resuming {out} from step {step}", file=sys.stderr)
+    else:
+        write_json_atomic(out / "config.json", dataclasses.asdict(c))
+        write_json_atomic(out / "runs.json", [dataclasses.asdict(s) | {"name": s.name} for s in session.specs])
     print(f"expectjax: {len(session.specs)} run(s) of {c.algo} on {c.env}{' with DR' if c.dr else ''} -> {out}", file=sys.stderr)
-    summary = session.train(progress=c.progress)
+    try:
+        summary = session.train(progress=c.progress)
+    except NonFiniteError as e:
+        session.close()
+        print(f"expectjax.run: error: {e}", file=sys.stderr)
+        return 3
     session.save_params()
+    session.close()
     write_json_atomic(out / "summary.json", summary)
-    print(json.dumps(summary, indent=2))
+    if c.eval:
+        from expectjax.evaluate import evaluate_run_folder
+
+        evaluate_run_folder(out, grid=c.eval_grid, episodes=c.eval_episodes, progress=c.progress)
+        summary["eval"] = str(out / "eval.json")
+    print(json.dumps({k: v for k, v in summary.items() if k != "memory_plan"}, indent=2))
     return 0
 
 

@@ -109,6 +109,10 @@ def _tree_where(cond, a, b):
     return jax.tree_util.tree_map(pick, a, b)
 
 
+def _all_finite(tree) -> jax.Array:
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]))
+
+
 def make_train(config: Config, env) -> Trainer:
     c = config
     H = n_heads(c)
@@ -312,6 +316,8 @@ def make_train(config: Config, env) -> Trainer:
             "actor_loss": jnp.where(acc.learn_iters > 0, acc.actor_loss / n_learn, jnp.nan),
             "q": jnp.where(acc.learn_iters > 0, acc.q_mean / n_learn, jnp.nan),
             "arm_probs": bandit_lib.probs(ts.bandit),
+            # the guard's input: every parameter finite, and the losses wherever learning ran
+            "finite": _all_finite((ts.actor, ts.critic)) & jnp.isfinite(acc.critic_loss) & jnp.isfinite(acc.actor_loss),
         }
         return ts, metrics
 
