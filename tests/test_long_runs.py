@@ -1,0 +1,107 @@
+"""Long runs that survive: kill-and-resume equality, corrupt checkpoints, NaN guard, memory plan."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from expectjax import config as config_lib
+from expectjax import run
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["env=pointmass", "steps=3000", "learning_starts=500", "hidden=16,16", "num_envs=4", "chunk_steps=500",
+        "ckpt_every=500", "ckpt_keep=3", "buffer_size=5000", "batch_size=32", "progress=false", "tensorboard=false",
+        "alpha=0.3,0.4", "seeds=2"]
+
+
+def _cli(args, env_extra=None):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), **(env_extra or {})}
+    return subprocess.run([sys.executable, "-m", "expectjax.run", *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+
+
+def _params(folder):
+    return {p.name: p.read_bytes() for p in sorted((Path(folder) / "params").iterdir())}
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("whole") / "run"
+    r = _cli(TINY + [f"out={out}"])
+    assert r.returncode == 0, r.stderr[-2000:]
+    return out
+
+
+def test_kill_and_resume_gives_the_same_parameters(tmp_path, uninterrupted):
+    out = tmp_path / "killed"
+    r = _cli(TINY + [f"out={out}"], {"EXPECTJAX_TEST_KILL_AFTER_CHUNKS": "3"})
+    assert r.returncode == -9, (r.returncode, r.stderr[-2000:])  # SIGKILL, after the step-1500 checkpoint
+    assert not (out / "params").exists()
+    r = _cli([f"resume={out}"])
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "from step 1500" in r.stderr
+    assert _params(out) == _params(uninterrupted)  # bit-identical final parameters of all 4 runs
+    steps = [json.loads(l)["step"] for l in (out / "metrics.jsonl").read_text().splitlines()]
+    assert steps == [json.loads(l)["step"] for l in (uninterrupted / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_corrupt_checkpoint_falls_back_to_the_previous(tmp_path, uninterrupted):
+    out = tmp_path / "corrupt"
+    shutil.copytree(uninterrupted, out)
+    ckpts = sorted(int(p.name) for p in (out / "checkpoints").iterdir() if p.name.isdigit())
+    assert ckpts[-1] == 3000 and len(ckpts) == 3
+    # damage the newest: truncate every array file of its state item
+    for f in (out / "checkpoints" / "3000").rglob("*"):
+        if f.is_file() and "state" in str(f.relative_to(out / "checkpoints" / "3000")):
+            f.write_bytes(b"")
+    # and leave a half-written temporary directory as a kill mid-save would
+    (out / "checkpoints" / "3500.orbax-checkpoint-tmp-123").mkdir()
+    c = config_lib.from_dict({**json.loads((out / "config.json").read_text())})
+    s = run.Session(c, out)
+    assert s.restore() == ckpts[-2]
+    assert s.it * c.train_freq == ckpts[-2]
+    rows = [json.loads(l) for l in (out / "metrics.jsonl").read_text().splitlines()]
+    assert max(r["step"] for r in rows) == ckpts[-2]
+    s.close()
+
+
+def test_nan_in_one_run_stops_and_names_it(tmp_path, capsys):
+    c = config_lib.parse(TINY + [f"out={tmp_path / 'nan'}"])
+    out = Path(c.out)
+    out.mkdir()
+    s = run.Session(c, out)
+    s.state, _ = s._chunk(s.state, 0, 5)  # warm-up: fills the replay buffers
+    s.it = 5
+    s.save_checkpoint()
+    s.state = s.state.replace(replay=s.state.replay.replace(rew=s.state.replay.rew.at[2].set(jnp.nan)))  # run 2 only
+    with pytest.raises(run.NonFiniteError) as e:
+        s.train(progress=False)
+    msg = str(e.value)
+    assert "run 2 (seed 0, alpha 0.4)" in msg and "run 0" not in msg and "run 1 " not in msg
+    assert "at step 1000" in msg and "last good checkpoint is step 500" in msg
+    s.close()
+
+
+def test_memory_plan_refuses_before_allocating(tmp_path, capsys):
+    out = tmp_path / "big"
+    rc = run.main(["env=pointmass", "buffer_size=2000000", "seeds=50", f"out={out}", "memory_limit_gb=0.5"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "exceeds" in err and "buffer_size" in err and not out.exists()
+
+
+def test_memory_plan_counts_the_replay_exactly():
+    from expectjax.replay import nbytes
+    from expectjax.toy import PointMass
+    from expectjax.train import make_train
+
+    c = config_lib.make(env="pointmass", buffer_size=1000, seeds=3)
+    tr = make_train(c, PointMass())
+    abstract = jax.eval_shape(jax.vmap(tr.init), jnp.stack([jax.random.key(i) for i in range(3)]), jnp.zeros(3))
+    plan = run.plan_memory(c, abstract, 3)
+    assert plan["replay_bytes"] == 3 * nbytes(1000, 2, 1) + 3 * 2 * 4  # + ptr and size per run
