@@ -17,6 +17,8 @@ any omega runs under one compile, and ``self.sys`` is never modified.
 Loading goes through ``mujoco.MjModel.from_xml_path`` and then ``brax.io.mjcf.load_model``
 (not ``brax.io.mjcf.load``, which fuses joint-less bodies such as Ant's ``front_left_leg``
 into their parents and so would renumber the bodies the uncertainty sets write to).
+Physics runs under :func:`expectjax.envs.mjx_compat.c_compatible_collisions`, which gives
+plane-capsule contacts MuJoCo C's friction frame (see that module for why).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import numpy as np
 from brax.envs.base import PipelineEnv, State
 from mujoco import mjx
 
+from expectjax.envs.mjx_compat import CComFrame, c_compatible_collisions
 from expectjax.envs.robust import UncertaintySet
 
 __all__ = [
@@ -122,6 +125,10 @@ class LocomotionEnv(PipelineEnv):
         self.env_dt = self.timestep * self.frame_skip  # Gymnasium's `dt`
         self._init_qpos = np.asarray(mj_model.qpos0, np.float32)  # Gymnasium's init_qpos
         self._init_qvel = np.zeros(mj_model.nv, np.float32)
+        self._setup(mj_model)
+
+    def _setup(self, mj_model: mujoco.MjModel) -> None:
+        """Per-env constants taken from the compiled model."""
 
     # --- physics ------------------------------------------------------------------------
 
@@ -133,14 +140,16 @@ class LocomotionEnv(PipelineEnv):
             data = data.replace(act=act)
         if ctrl is not None:
             data = data.replace(ctrl=ctrl)
-        return mjx.forward(sys, data)
+        with c_compatible_collisions():
+            return mjx.forward(sys, data)
 
     def pipeline_step(self, pipeline_state: mjx.Data, action: jax.Array,
                       sys=None) -> mjx.Data:
         """``frame_skip`` calls of ``mjx.step`` with ``ctrl = action`` (``do_simulation``)."""
         sys = self.sys if sys is None else sys
         data = pipeline_state.replace(ctrl=action)
-        return jax.lax.fori_loop(0, self._n_frames, lambda _, d: mjx.step(sys, d), data)
+        with c_compatible_collisions():
+            return jax.lax.fori_loop(0, self._n_frames, lambda _, d: mjx.step(sys, d), data)
 
     # --- Brax API -------------------------------------------------------------------------
 
@@ -165,11 +174,12 @@ class LocomotionEnv(PipelineEnv):
             raise ValueError(f"omega must have shape ({self.uset.dim},), got {omega.shape}")
         rng_q, rng_v = jax.random.split(rng)
         qpos, qvel = self._reset_qpos_qvel(rng_q, rng_v)
-        data = self.pipeline_init(qpos, qvel, sys=self.model(omega))
+        sys = self.model(omega)
+        data = self.pipeline_init(qpos, qvel, sys=sys)
         zero = jnp.zeros((), jnp.float32)
         return State(
             pipeline_state=data,
-            obs=self._get_obs(data),
+            obs=self._get_obs(sys, data),
             reward=zero,
             done=zero,
             metrics={k: zero for k in self.metric_names},
@@ -183,14 +193,14 @@ class LocomotionEnv(PipelineEnv):
         data0 = state.pipeline_state
         data = self.pipeline_step(data0, action, sys=sys)
         data = self._post_step(sys, data)
-        reward, terminated, metrics = self._reward(data0, data, action)
+        reward, terminated, metrics = self._reward(sys, data0, data, action)
         steps = state.info["steps"] + 1
         time_up = (steps >= self.episode_length).astype(jnp.float32)
         terminated = terminated.astype(jnp.float32)
         info = {**state.info, "steps": steps, "truncation": time_up * (1.0 - terminated)}
         return state.replace(
             pipeline_state=data,
-            obs=self._get_obs(data),
+            obs=self._get_obs(sys, data),
             reward=reward.astype(jnp.float32),
             done=jnp.maximum(terminated, time_up),
             metrics={k: jnp.asarray(metrics[k], jnp.float32) for k in self.metric_names},
@@ -210,10 +220,10 @@ class LocomotionEnv(PipelineEnv):
     def _reset_qpos_qvel(self, rng_q, rng_v):
         raise NotImplementedError
 
-    def _get_obs(self, data: mjx.Data) -> jax.Array:
+    def _get_obs(self, sys, data: mjx.Data) -> jax.Array:
         raise NotImplementedError
 
-    def _reward(self, data0: mjx.Data, data: mjx.Data, action: jax.Array):
+    def _reward(self, sys, data0: mjx.Data, data: mjx.Data, action: jax.Array):
         """Returns ``(reward, terminated, metrics)`` for the step ``data0 -> data``."""
         raise NotImplementedError
 
@@ -250,14 +260,14 @@ class _PlanarRunner(LocomotionEnv):
     def _reset_qpos_qvel(self, rng_q, rng_v):
         return self._uniform_noise(rng_q, rng_v, self.reset_noise_scale)
 
-    def _get_obs(self, data):
+    def _get_obs(self, sys, data):
         # exclude_current_positions_from_observation=True; qvel clipped to [-10, 10]
         return jnp.concatenate([data.qpos[1:], jnp.clip(data.qvel, -10.0, 10.0)])
 
     def _is_healthy(self, data):
         raise NotImplementedError
 
-    def _reward(self, data0, data, action):
+    def _reward(self, sys, data0, data, action):
         x_velocity = (data.qpos[0] - data0.qpos[0]) / self.env_dt
         forward = self.forward_reward_weight * x_velocity
         ctrl_cost = self.ctrl_cost_weight * jnp.sum(jnp.square(action))
@@ -321,10 +331,10 @@ class HalfCheetah(LocomotionEnv):
     def _reset_qpos_qvel(self, rng_q, rng_v):
         return self._uniform_normal_noise(rng_q, rng_v, self.reset_noise_scale)
 
-    def _get_obs(self, data):
+    def _get_obs(self, sys, data):
         return jnp.concatenate([data.qpos[1:], data.qvel])
 
-    def _reward(self, data0, data, action):
+    def _reward(self, sys, data0, data, action):
         x_velocity = (data.qpos[0] - data0.qpos[0]) / self.env_dt
         forward = self.forward_reward_weight * x_velocity
         ctrl_cost = self.ctrl_cost_weight * jnp.sum(jnp.square(action))
@@ -354,10 +364,10 @@ class Ant(LocomotionEnv):
     def _reset_qpos_qvel(self, rng_q, rng_v):
         return self._uniform_normal_noise(rng_q, rng_v, self.reset_noise_scale)
 
-    def _get_obs(self, data):
+    def _get_obs(self, sys, data):
         return jnp.concatenate([data.qpos[2:], data.qvel])
 
-    def _reward(self, data0, data, action):
+    def _reward(self, sys, data0, data, action):
         xy0, xy1 = data0.xpos[1, :2], data.xpos[1, :2]
         xy_velocity = (xy1 - xy0) / self.env_dt
         forward = xy_velocity[0]
@@ -395,18 +405,22 @@ class HumanoidStandup(LocomotionEnv):
     def _reset_qpos_qvel(self, rng_q, rng_v):
         return self._uniform_noise(rng_q, rng_v, self.reset_noise_scale)
 
+    def _setup(self, mj_model):
+        self._com_frame = CComFrame(mj_model)
+
     def _post_step(self, sys, data):
         return mjx.rne_postconstraint(sys, data)
 
-    def _get_obs(self, data):
-        return jnp.concatenate([
-            data.qpos[2:], data.qvel, data._impl.cinert.ravel(), data.cvel.ravel(),
-            data.qfrc_actuator, data._impl.cfrc_ext.ravel()])
+    def _get_obs(self, sys, data):
+        cinert, cvel, cfrc_ext = self._com_frame.quantities(sys, data)
+        return jnp.concatenate([data.qpos[2:], data.qvel, cinert.ravel(), cvel.ravel(),
+                                data.qfrc_actuator, cfrc_ext.ravel()])
 
-    def _reward(self, data0, data, action):
+    def _reward(self, sys, data0, data, action):
+        _, _, cfrc_ext = self._com_frame.quantities(sys, data)
         uph_cost = data.qpos[2] / self.timestep
         quad_ctrl_cost = 0.1 * jnp.sum(jnp.square(data.ctrl))
-        quad_impact_cost = jnp.minimum(0.5e-6 * jnp.sum(jnp.square(data._impl.cfrc_ext)), 10.0)
+        quad_impact_cost = jnp.minimum(0.5e-6 * jnp.sum(jnp.square(cfrc_ext)), 10.0)
         reward = uph_cost - quad_ctrl_cost - quad_impact_cost + 1.0
         metrics = dict(reward_linup=uph_cost, reward_quadctrl=-quad_ctrl_cost,
                        reward_impact=-quad_impact_cost)
