@@ -39,7 +39,9 @@ class Checkpointer:
     def save(self, step: int, state: Any, meta: dict) -> None:
         ocp = self._ocp
         leaves = jax.tree_util.tree_leaves(state)
-        arrays = {f"{i:05d}": (jax.random.key_data(x) if _is_key(x) else x) for i, x in enumerate(leaves)}
+        # orbax refuses zero-size arrays (e.g. omega of an env without a set): they are rebuilt
+        # from the abstract state on restore
+        arrays = {f"{i:05d}": (jax.random.key_data(x) if _is_key(x) else x) for i, x in enumerate(leaves) if x.size}
         self.manager.save(
             step,
             args=ocp.args.Composite(state=ocp.args.StandardSave(arrays), meta=ocp.args.JsonSave(meta)),
@@ -59,7 +61,8 @@ class Checkpointer:
         for i, x in enumerate(leaves):
             if _is_key(x):
                 x = jax.eval_shape(jax.random.key_data, x)
-            target[f"{i:05d}"] = jax.ShapeDtypeStruct(x.shape, x.dtype)
+            if np.prod(x.shape):
+                target[f"{i:05d}"] = jax.ShapeDtypeStruct(x.shape, x.dtype)
         for step in reversed(self.steps()):
             try:
                 out = self.manager.restore(
@@ -68,6 +71,9 @@ class Checkpointer:
                 arrays = out["state"]
                 restored = []
                 for i, x in enumerate(leaves):
+                    if not np.prod(x.shape):
+                        restored.append(jnp.zeros(x.shape, x.dtype))
+                        continue
                     a = jnp.asarray(arrays[f"{i:05d}"])
                     if _is_key(x):
                         a = jax.random.wrap_key_data(a)  # the default impl: keys are made with jax.random.key

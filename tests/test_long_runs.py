@@ -105,3 +105,17 @@ def test_memory_plan_counts_the_replay_exactly():
     abstract = jax.eval_shape(jax.vmap(tr.init), jnp.stack([jax.random.key(i) for i in range(3)]), jnp.zeros(3))
     plan = run.plan_memory(c, abstract, 3)
     assert plan["replay_bytes"] == 3 * nbytes(1000, 2, 1) + 3 * 2 * 4  # + ptr and size per run
+
+
+def test_checkpoint_roundtrip_with_zero_size_leaves(tmp_path):
+    """An env without a set carries omega of shape (0,): orbax refuses zero-size arrays."""
+    from expectjax.checkpoint import Checkpointer
+
+    state = {"omega": jnp.zeros((3, 0)), "w": jnp.arange(4.0), "key": jax.random.split(jax.random.key(1), 2)}
+    ck = Checkpointer(tmp_path / "c")
+    ck.save(10, state, {"it": 1})
+    step, back, meta = ck.restore_latest(jax.eval_shape(lambda: state))
+    assert step == 10 and meta == {"it": 1} and back["omega"].shape == (3, 0)
+    np.testing.assert_array_equal(back["w"], state["w"])
+    np.testing.assert_array_equal(jax.random.key_data(back["key"]), jax.random.key_data(state["key"]))
+    ck.close()
