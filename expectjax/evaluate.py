@@ -65,9 +65,10 @@ __all__ = [
     "main",
 ]
 
-DEFAULT_MEMORY_BYTES = 1 << 30  # the default chunk keeps the estimated live slot data under 1 GiB
-SLOT_BYTES_FACTOR = 16  # estimated peak bytes of one slot / bytes of its carried env state
-MAX_DEFAULT_CHUNK = 4096  # beyond this a CPU gains nothing and the progress bar stalls
+CPU_MEMORY_BYTES = 1 << 30  # default budget of the live slot data on a CPU (or a device without stats)
+DEVICE_MEMORY_FRACTION = 0.25  # on an accelerator: this fraction of its memory (replay buffers may live there)
+SLOT_BYTES_FACTOR = 8  # estimated peak bytes of one slot / bytes of its carried env state
+MAX_DEFAULT_CHUNK = 4096  # slots per policy; beyond this the progress bar stalls for little gain
 
 
 # ---------------------------------------------------------------------------------- pure core
@@ -125,6 +126,8 @@ class Evaluator:
     episode_length: int
     rollout: Callable
     rollout_runs: Callable
+    jit_rollout: Callable  # jax.jit(rollout): one compile per chunk shape, reused across calls
+    jit_rollout_runs: Callable
 
     def returns(self, params, head, omegas, key, *, episodes: int, chunk_size: int):
         return self._returns(self.rollout, params, head, omegas, key, episodes, chunk_size, axis=0)
@@ -172,25 +175,38 @@ def make_evaluator(env, act_fn: Callable, episode_length: Optional[int] = None) 
         return jax.lax.while_loop(cond, body, carry)[2]
 
     rollout_runs = jax.vmap(rollout, in_axes=(0, 0, None, None))
-    return Evaluator(env=env, act_fn=act_fn, episode_length=T, rollout=rollout, rollout_runs=rollout_runs)
+    return Evaluator(env=env, act_fn=act_fn, episode_length=T, rollout=rollout, rollout_runs=rollout_runs,
+                     jit_rollout=jax.jit(rollout), jit_rollout_runs=jax.jit(rollout_runs))
 
 
 def bytes_per_slot(env) -> int:
     """Estimated peak bytes of one evaluation slot: SLOT_BYTES_FACTOR x its carried env state.
 
     The carried state (``mjx.Data`` with its constraint arrays, obs, info) is measured with
-    ``jax.eval_shape``; one physics step's temporaries (Jacobians, solver arrays, the
-    pre- and post-step states alive together under the freezing select) are a small multiple
-    of it, taken as 16. Hopper: ~6.7 kB of state, ~107 kB per slot.
+    ``jax.eval_shape``. Measured on a CPU for hopper3 (XLA's ``memory_analysis`` of the
+    compiled chunk): 6.7 kB of state, 17.7 kB of temporaries per slot (2.7x); the factor 8
+    leaves room for other backends' buffer assignment and for the policy's activations.
     """
     shape = jax.eval_shape(env.reset, jax.random.key(0), jnp.asarray(env.uset.reference, jnp.float32))
     state = sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in jax.tree_util.tree_leaves(shape))
     return SLOT_BYTES_FACTOR * max(state, 1)
 
 
-def default_chunk_size(env, n_slots: int, n_runs: int = 1, memory_bytes: int = DEFAULT_MEMORY_BYTES) -> int:
+def default_memory_bytes() -> int:
+    """DEVICE_MEMORY_FRACTION of the default device's memory where it reports it, else 1 GiB."""
+    try:
+        stats = jax.devices()[0].memory_stats() or {}
+    except Exception:  # noqa: BLE001 - backends without memory stats
+        stats = {}
+    limit = stats.get("bytes_limit")
+    return int(DEVICE_MEMORY_FRACTION * limit) if limit else CPU_MEMORY_BYTES
+
+
+def default_chunk_size(env, n_slots: int, n_runs: int = 1, memory_bytes: Optional[int] = None) -> int:
     """Slots per policy per program call: ``memory_bytes // (n_runs * bytes_per_slot)``, at most
-    MAX_DEFAULT_CHUNK, then balanced so the chunks are of equal size up to < n_chunks slots of padding."""
+    MAX_DEFAULT_CHUNK, then balanced so the chunks are of equal size up to < n_chunks slots of
+    padding. ``memory_bytes`` defaults to :func:`default_memory_bytes`."""
+    memory_bytes = default_memory_bytes() if memory_bytes is None else memory_bytes
     cap = max(1, min(MAX_DEFAULT_CHUNK, memory_bytes // (max(n_runs, 1) * bytes_per_slot(env))))
     return balanced_chunk(n_slots, cap)
 
@@ -241,18 +257,8 @@ class NominalResult:
     std: np.ndarray  # ([R,])
 
 
-_JIT_CACHE: dict = {}
-
-
-def _jitted_chunk(ev: Evaluator, batched: bool):
-    k = (id(ev), batched)
-    if k not in _JIT_CACHE or _JIT_CACHE[k][0] is not ev:
-        _JIT_CACHE[k] = (ev, jax.jit(ev.rollout_runs if batched else ev.rollout))
-    return _JIT_CACHE[k][1]
-
-
 def run_slots(ev: Evaluator, params, head, omegas, key, *, episodes: int, chunk_size: Optional[int] = None,
-              memory_bytes: int = DEFAULT_MEMORY_BYTES, progress: bool = False, desc: str = "eval"):
+              memory_bytes: Optional[int] = None, progress: bool = False, desc: str = "eval"):
     """Per-episode returns ``([R,] K, E)`` with one compiled chunk program called per chunk.
 
     Same numbers as the pure ``ev.returns`` / ``ev.returns_runs`` (the same slot layout), plus
@@ -267,7 +273,7 @@ def run_slots(ev: Evaluator, params, head, omegas, key, *, episodes: int, chunk_
     if chunk_size is None:
         chunk_size = default_chunk_size(ev.env, n_slots, head.shape[0] if batched else 1, memory_bytes)
     om, ks, n = slot_layout(omegas, episodes, key, int(chunk_size))
-    fn = _jitted_chunk(ev, batched)
+    fn = ev.jit_rollout_runs if batched else ev.jit_rollout
     outs = []
     for i in tqdm(range(om.shape[0]), desc=desc, unit="chunk", disable=not progress, dynamic_ncols=True):
         outs.append(np.asarray(fn(params, head, om[i], ks[i])))
@@ -276,7 +282,7 @@ def run_slots(ev: Evaluator, params, head, omegas, key, *, episodes: int, chunk_
 
 
 def evaluate_grid(ev: Evaluator, params, head, *, points_per_dim: int = 10, episodes: int = 30, key=None,
-                  omegas=None, chunk_size: Optional[int] = None, memory_bytes: int = DEFAULT_MEMORY_BYTES,
+                  omegas=None, chunk_size: Optional[int] = None, memory_bytes: Optional[int] = None,
                   progress: bool = False) -> GridResult:
     """The protocol on ``env.uset.grid(points_per_dim)`` (or on explicit ``omegas (K, D)``)."""
     key = jax.random.key(0) if key is None else key
@@ -314,7 +320,7 @@ class EvalArgs:
     chunk: Optional[int] = None  # slots per policy per program call (default: from a memory estimate)
     seed: int = 0  # evaluation key: episode e starts from split(key(seed), episodes)[e] at every point
     episode_length: Optional[int] = None  # cap on steps per episode (default: the env's 1000); for smoke tests
-    memory_mb: int = DEFAULT_MEMORY_BYTES >> 20  # memory budget of the default chunk
+    memory_mb: Optional[int] = None  # memory budget of the default chunk (default: 1/4 of the device's, 1 GiB on CPU)
     nominal_only: bool = False  # skip the grid (what Table 1 needs)
     progress: bool = True  # tqdm bar over chunks (stderr)
 
@@ -363,7 +369,7 @@ def validate_args(a: EvalArgs) -> None:
         raise EvalError(f"chunk must be >= 1 slots; got {a.chunk}")
     if a.episode_length is not None and a.episode_length < 1:
         raise EvalError(f"episode_length must be >= 1; got {a.episode_length}")
-    if a.memory_mb < 1:
+    if a.memory_mb is not None and a.memory_mb < 1:
         raise EvalError(f"memory_mb must be >= 1; got {a.memory_mb}")
 
 
@@ -432,7 +438,7 @@ def _num(x) -> Optional[float]:
 
 
 def evaluate_run_folder(folder, grid: int = 10, episodes: int = 30, *, seed: int = 0, chunk: Optional[int] = None,
-                        episode_length: Optional[int] = None, memory_mb: int = DEFAULT_MEMORY_BYTES >> 20,
+                        episode_length: Optional[int] = None, memory_mb: Optional[int] = None,
                         nominal_only: bool = False, progress: bool = True, write: bool = True) -> dict:
     """Evaluates every run of a finished training folder and (``write``) writes eval.json and
     eval.csv into it (atomically). Returns the eval.json dict.
@@ -456,7 +462,8 @@ def evaluate_run_folder(folder, grid: int = 10, episodes: int = 30, *, seed: int
     omegas = np.concatenate([points, ref[None]], axis=0)  # the reference last: one program for both
     ev = make_evaluator(env, policy_fn(loaded.trainer), episode_length)
     returns, chunk_used = run_slots(ev, loaded.actor, loaded.head, omegas, jax.random.key(seed), episodes=episodes,
-                                    chunk_size=chunk, memory_bytes=memory_mb << 20, progress=progress,
+                                    chunk_size=chunk, memory_bytes=None if memory_mb is None else memory_mb << 20,
+                                    progress=progress,
                                     desc=f"eval {loaded.config.env}")
     grid_ret, nom_ret = returns[:, :-1], returns[:, -1]  # (R, K, E), (R, E)
     s = summarize(grid_ret) if not nominal_only else None
@@ -485,6 +492,7 @@ def evaluate_run_folder(folder, grid: int = 10, episodes: int = 30, *, seed: int
         "set": {"name": getattr(uset, "name", loaded.config.env), "names": names, "low": np.asarray(uset.low).tolist(),
                 "high": np.asarray(uset.high).tolist(), "reference": ref.tolist()},
         "eval": {"grid": None if nominal_only else grid, "episodes": episodes, "seed": seed, "chunk": chunk_used,
+                 "runs_per_program": len(loaded.runs), "device": str(jax.devices()[0]),
                  "episode_length": ev.episode_length, "points": int(points.shape[0]),
                  "protocol": "R_k = mean return over episodes at grid point k; worst = min_k R_k; average = mean_k R_k; "
                              "deterministic policy; episode e uses reset key split(key(seed), episodes)[e] at every point"},

@@ -1,0 +1,208 @@
+"""Figures of the paper's experiments, as pure functions of arrays and dicts.
+
+Every function builds a ``matplotlib.figure.Figure`` directly (no pyplot, so no global state
+and no display backend: PNGs are written by the Agg canvas), returns it, and saves it as PNG
+when ``path`` is given. Inputs are plain numbers, so notebooks can call these on anything
+:mod:`expectjax.evaluate` or the experiment scripts produce.
+
+* :func:`return_vs_param` - R_k against the parameter of a 1-D set, one curve per method;
+* :func:`heatmaps` - R_k over the first two parameters (averaged over the others), one panel
+  per method, shared colour scale, the worst point marked;
+* :func:`learning_curves` - training return against env steps (mean and standard error over
+  seeds), with :func:`curves_from_metrics` to read them from ``metrics.jsonl`` rows;
+* :func:`perf_vs_alpha` - a score against the expectile level alpha, baselines as lines.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+from typing import Mapping, Optional, Sequence
+
+import numpy as np
+from matplotlib.figure import Figure
+
+__all__ = [
+    "return_vs_param",
+    "heatmaps",
+    "grid_2d",
+    "learning_curves",
+    "curves_from_metrics",
+    "perf_vs_alpha",
+    "mean_se",
+    "save",
+]
+
+Curve = tuple  # (x, mean, se-or-None)
+
+
+def mean_se(values, axis: int = 0):
+    """Mean and standard error (ddof = 1; 0 where one value) along ``axis``, NaNs ignored."""
+    v = np.asarray(values, np.float64)
+    n = np.sum(np.isfinite(v), axis=axis)
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN slices and single values
+        m = np.nanmean(v, axis=axis)
+        sd = np.nanstd(v, axis=axis, ddof=1)
+    se = np.where(n > 1, sd / np.sqrt(np.maximum(n, 1)), 0.0)
+    return m, se
+
+
+def save(fig: Figure, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, format="png", dpi=110, bbox_inches="tight")
+    return path
+
+
+def _finish(fig: Figure, path) -> Figure:
+    if path is not None:
+        save(fig, path)
+    return fig
+
+
+def _band(ax, x, m, se, label):
+    x, m = np.asarray(x, float), np.asarray(m, float)
+    line = ax.plot(x, m, marker="o", ms=3, label=label)[0]
+    if se is not None:
+        se = np.asarray(se, float)
+        ax.fill_between(x, m - se, m + se, color=line.get_color(), alpha=0.2, lw=0)
+    return line
+
+
+def return_vs_param(curves: Mapping[str, Curve], param_name: str, *, title: str = "",
+                    reference: Optional[float] = None, path=None) -> Figure:
+    """Mean return R_k against a 1-D set's parameter: ``curves[label] = (omega, mean, se)``."""
+    fig = Figure(figsize=(5, 3.4))
+    ax = fig.add_subplot()
+    for label, (x, m, se) in curves.items():
+        _band(ax, x, m, se, label)
+    if reference is not None:
+        ax.axvline(reference, color="k", ls=":", lw=1, label="reference")
+    ax.set_xlabel(param_name)
+    ax.set_ylabel("mean return $R_k$")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _finish(fig, path)
+
+
+def grid_2d(points, values):
+    """The first two coordinates' unique values and the (n0, n1) mean of ``values`` over the
+    remaining coordinates (a 3-D set's heatmap averages over the third parameter)."""
+    pts = np.asarray(points, np.float64)
+    vals = np.asarray(values, np.float64)
+    x0, i0 = np.unique(pts[:, 0], return_inverse=True)
+    x1, i1 = np.unique(pts[:, 1], return_inverse=True)
+    total = np.zeros((len(x0), len(x1)))
+    count = np.zeros((len(x0), len(x1)))
+    np.add.at(total, (i0, i1), vals)
+    np.add.at(count, (i0, i1), 1)
+    with np.errstate(invalid="ignore"):
+        return x0, x1, total / count
+
+
+def heatmaps(points, values: Mapping[str, np.ndarray], names: Sequence[str], *, title: str = "",
+             path=None) -> Figure:
+    """R_k over the grid, one panel per method (``values[label]`` of shape (K,)).
+
+    ``points`` is (K, D) with D >= 2; dimensions beyond the first two are averaged over
+    (the title says so). Colour scale shared across panels; the worst 2-D cell is marked.
+    """
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] < 2:
+        raise ValueError(f"heatmaps needs points of shape (K, D >= 2); got {pts.shape}")
+    maps = {k: grid_2d(pts, v) for k, v in values.items()}
+    allv = np.concatenate([m[2].ravel() for m in maps.values()]) if maps else np.zeros(1)
+    vmin, vmax = np.nanmin(allv), np.nanmax(allv)
+    n = max(len(maps), 1)
+    fig = Figure(figsize=(3.8 * n + 1.0, 3.8), layout="constrained")
+    axes = [fig.add_subplot(1, n, i + 1) for i in range(n)]
+    im = None
+    for ax, (label, (x0, x1, z)) in zip(axes, maps.items()):
+        im = ax.pcolormesh(_edges(x1), _edges(x0), z, vmin=vmin, vmax=vmax, cmap="viridis", shading="flat")
+        i, j = np.unravel_index(np.nanargmin(z), z.shape)
+        ax.plot(x1[j], x0[i], "rx", ms=8, mew=2)
+        ax.set_title(f"{label}\nmin of map {np.nanmin(z):.4g}", fontsize=9)
+        ax.set_xlabel(names[1])
+        ax.set_ylabel(names[0])
+    if im is not None:
+        fig.colorbar(im, ax=axes, shrink=0.85, label="mean return $R_k$")
+    extra = f" (mean over {', '.join(names[2:])})" if pts.shape[1] > 2 else ""
+    fig.suptitle(title + extra, fontsize=10)
+    return _finish(fig, path)
+
+
+def _edges(c):
+    c = np.asarray(c, float)
+    if len(c) == 1:
+        return np.array([c[0] - 0.5, c[0] + 0.5])
+    mid = (c[1:] + c[:-1]) / 2
+    return np.concatenate([[2 * c[0] - mid[0]], mid, [2 * c[-1] - mid[-1]]])
+
+
+def curves_from_metrics(rows: Sequence[Mapping], *, key: str = "return", group=None) -> dict[str, Curve]:
+    """Learning curves from ``metrics.jsonl`` rows: mean and standard error over runs per step.
+
+    ``group(row) -> label`` picks the curve of a row (default: ``alpha=<a>`` when the row has
+    an alpha, else ``"all"``); rows whose ``key`` is null (no finished episode in that chunk)
+    are left out of that step.
+    """
+    if group is None:
+        group = lambda r: "all" if r.get("alpha") is None else f"alpha={r['alpha']:g}"  # noqa: E731
+    by: dict[str, dict[int, list]] = {}
+    for r in rows:
+        v = r.get(key)
+        if v is None:
+            continue
+        by.setdefault(group(r), {}).setdefault(int(r["step"]), []).append(float(v))
+    out = {}
+    for label, steps in by.items():
+        xs = np.array(sorted(steps))
+        stats = [mean_se(steps[s]) for s in xs]
+        out[label] = (xs, np.array([m for m, _ in stats]), np.array([s for _, s in stats]))
+    return out
+
+
+def learning_curves(curves: Mapping[str, Curve], *, title: str = "", ylabel: str = "training episode return",
+                    path=None) -> Figure:
+    """``curves[label] = (env steps, mean return, se)``."""
+    fig = Figure(figsize=(5, 3.4))
+    ax = fig.add_subplot()
+    for label, (x, m, se) in curves.items():
+        x, m = np.asarray(x, float), np.asarray(m, float)
+        line = ax.plot(x, m, label=label)[0]
+        if se is not None:
+            se = np.asarray(se, float)
+            ax.fill_between(x, m - se, m + se, color=line.get_color(), alpha=0.2, lw=0)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _finish(fig, path)
+
+
+def perf_vs_alpha(alphas: Sequence[float], scores: Mapping[str, tuple], *,
+                  baselines: Optional[Mapping[str, tuple]] = None, title: str = "", ylabel: str = "return",
+                  path=None) -> Figure:
+    """``scores[label] = (mean per alpha, se per alpha)``; ``baselines[label] = (mean, se)``
+    drawn as horizontal lines with a band (e.g. TD3, AutoExpectRL)."""
+    fig = Figure(figsize=(5, 3.4))
+    ax = fig.add_subplot()
+    a = np.asarray(alphas, float)
+    for i, (label, (m, se)) in enumerate(scores.items()):
+        ax.errorbar(a, np.asarray(m, float), yerr=None if se is None else np.asarray(se, float),
+                    marker="o", capsize=3, label=label, color=f"C{i}")
+    for j, (label, (m, se)) in enumerate((baselines or {}).items()):
+        color = f"C{len(scores) + j}"
+        ax.axhline(m, ls="--", lw=1, label=label, color=color)
+        if se and np.isfinite(se):
+            ax.axhspan(m - se, m + se, color=color, alpha=0.12, lw=0)
+    ax.set_xlabel(r"expectile $\alpha$")
+    ax.set_xticks(a)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _finish(fig, path)

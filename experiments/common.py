@@ -1,0 +1,480 @@
+"""Shared machinery of the table scripts: arguments, training, evaluation, aggregation, output.
+
+A table script names its methods (algo, DR or not, alpha sweep or not) and its columns; this
+module trains each (env, method) once with ``python -m expectjax.run`` (all seeds and alphas
+of a method in one compiled program), evaluates the folder with
+:func:`expectjax.evaluate.evaluate_run_folder`, aggregates over seeds (mean +/- standard error),
+picks the best alpha of a sweep per metric, and writes the markdown table (ours, with the
+paper's numbers on the row below), a JSON of every number, and PNG figures.
+
+Finished training folders (summary.json present, same settings) and evaluations (eval.json
+with the same evaluation settings) are reused, and a killed training with checkpoints is
+continued (``python -m expectjax.run resume=FOLDER``), so an interrupted full protocol resumes
+by running the same command again. (Only env, algo, steps, seeds, dr and the alphas are
+compared: change ``run.*`` overrides in a fresh ``out=``.)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Optional, Sequence
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+if str(REPO_ROOT) not in sys.path:
+    sys.path.insert(0, str(REPO_ROOT))
+
+from expectjax import plots  # noqa: E402
+from experiments import paper_numbers as paper  # noqa: E402
+
+TOY_ENV = "pointmass"
+METRICS = ("nominal", "average", "worst")
+
+
+class ArgError(ValueError):
+    pass
+
+
+# ----------------------------------------------------------------------------- arguments
+def parse_args(argv: Sequence[str], schema) -> tuple[Any, list[str]]:
+    """``key=value`` arguments over the dataclass ``schema`` (OmegaConf dotlist, like
+    expectjax/config.py), plus ``run.KEY=VALUE`` pass-through overrides for the trainer
+    (e.g. ``run.learning_starts=1000 run.hidden=64,64``). Lists may be written ``a,b``."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    own, extra = [], []
+    for a in (x for x in argv if x.strip()):
+        if "=" not in a or a.startswith("="):
+            raise ArgError(f"malformed argument {a!r}: write key=value (e.g. seeds=3 envs=hopper1,walker1)")
+        k, v = a.split("=", 1)
+        if k.startswith("run."):
+            if k[4:] in ("env", "algo", "alpha", "seeds", "steps", "dr", "out"):
+                raise ArgError(f"{k} is set by the script; use the script's own keys (envs=, seeds=, steps=, alphas=, out=)")
+            extra.append(f"{k[4:]}={v}")
+            continue
+        if k not in fields:
+            raise ArgError(f"unknown key {k!r}; accepted: {', '.join(fields)} and run.KEY=VALUE for the trainer")
+        if "List" in str(fields[k].type) and v not in ("null", "") and not v.startswith("["):
+            v = f"[{v}]"
+        own.append(f"{k}={v}")
+    try:
+        cfg = OmegaConf.merge(OmegaConf.structured(schema), OmegaConf.from_dotlist(own))
+    except OmegaConfBaseException as e:
+        key = getattr(e, "full_key", None) or "?"
+        raise ArgError(f"bad value for {key!r}: {str(e).strip().splitlines()[0]}") from None
+    args = OmegaConf.to_object(cfg)
+    if getattr(args, "seeds", 1) < 1:
+        raise ArgError("seeds must be >= 1")
+    if getattr(args, "grid", 2) < 2:
+        raise ArgError("grid must be >= 2")
+    if getattr(args, "episodes", 1) < 1:
+        raise ArgError("episodes must be >= 1")
+    if getattr(args, "steps", None) is not None and args.steps < 1:
+        raise ArgError("steps must be >= 1")
+    return args, extra
+
+
+def main_guard(fn, argv=None) -> int:
+    try:
+        return fn(list(sys.argv[1:] if argv is None else argv))
+    except ArgError as e:
+        print(f"{Path(sys.argv[0]).name}: error: {e}", file=sys.stderr)
+        return 2
+
+
+def check_envs(names: Sequence[str], allowed: Sequence[str]) -> None:
+    bad = [n for n in names if n not in allowed]
+    if bad:
+        raise ArgError(f"unknown env(s) {bad}; accepted: {', '.join(allowed)}")
+    if not names:
+        raise ArgError("envs= must name at least one env")
+
+
+def set_dim(env: str) -> int:
+    if env == TOY_ENV:
+        return 1
+    from expectjax import envs
+
+    return envs.uncertainty_set(env).dim
+
+
+def robust_steps(env: str, steps: Optional[int]) -> int:
+    """The protocol's budget for a set (2M / 4M / 5M for D = 1 / 2 / 3) unless ``steps`` given."""
+    return steps if steps is not None else paper.ROBUST_STEPS[max(1, set_dim(env))]
+
+
+# ------------------------------------------------------------------------------- methods
+@dataclasses.dataclass(frozen=True)
+class Method:
+    key: str  # folder name and key in the results (paper dicts use the same keys)
+    label: str  # column label
+    algo: str  # expectjax.run algo=
+    dr: bool = False
+    sweep: bool = False  # an alpha sweep (expectrl): the best alpha per metric is reported
+
+
+def train(folder: Path, env: str, m: Method, *, steps: int, seeds: int, alphas: Sequence[float],
+          extra: Sequence[str] = (), progress: bool = True, dry_run: bool = False) -> Path:
+    """Trains (env, method) into ``folder`` with ``python -m expectjax.run`` unless a finished
+    folder with the same settings is there."""
+    args = [f"env={env}", f"algo={m.algo}", f"seeds={seeds}", f"steps={steps}", f"dr={str(m.dr).lower()}",
+            "tensorboard=false", f"progress={str(progress).lower()}", *extra]
+    if m.sweep:
+        args.append("alpha=" + ",".join(f"{a:g}" for a in alphas))
+    cmd = [sys.executable, "-m", "expectjax.run", *args, f"out={folder}", "overwrite=true"]
+    if dry_run:
+        print(" ".join(cmd))
+        return folder
+    env_vars = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO_ROOT), os.environ.get("PYTHONPATH", "")])}
+    same = _same_settings(folder, env, m, steps, seeds, alphas)
+    if same and (folder / "summary.json").is_file():
+        log(f"reusing {folder}")
+        return folder
+    ckpts = folder / "checkpoints"
+    if same and ckpts.is_dir() and any(ckpts.iterdir()):  # a killed run: continue it
+        log(f"resuming {folder}")
+        res = subprocess.run([sys.executable, "-m", "expectjax.run", f"resume={folder}",
+                              f"progress={str(progress).lower()}"], cwd=REPO_ROOT, env=env_vars, stdout=subprocess.PIPE,
+                             text=True)
+        if res.returncode == 0:
+            return folder
+        log(f"resume failed (exit {res.returncode}); training {folder} afresh")
+    if folder.exists():  # stale or different settings: this script's own folder, start clean
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True)
+    log(f"training {env} {m.key}: {' '.join(args)}")
+    t0 = time.time()
+    res = subprocess.run(cmd, cwd=REPO_ROOT, env=env_vars, stdout=subprocess.PIPE, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"training failed (exit {res.returncode}): {' '.join(cmd)}")
+    log(f"trained {env} {m.key} in {time.time() - t0:.0f} s")
+    return folder
+
+
+def _same_settings(folder: Path, env: str, m: Method, steps: int, seeds: int, alphas) -> bool:
+    if not (folder / "config.json").is_file():
+        return False
+    c = json.loads((folder / "config.json").read_text())
+    same = c.get("env") == env and c.get("algo") == m.algo and c.get("steps") == steps and c.get("seeds") == seeds \
+        and bool(c.get("dr")) == m.dr
+    if m.sweep:
+        same = same and [round(a, 6) for a in (c.get("alpha") or [])] == [round(a, 6) for a in alphas]
+    return same
+
+
+def evaluate(folder: Path, *, grid: int, episodes: int, seed: int, episode_length: Optional[int],
+             nominal_only: bool, progress: bool = True) -> dict:
+    """eval.json of ``folder``, computed unless present with the same evaluation settings."""
+    from expectjax.evaluate import evaluate_run_folder
+
+    p = folder / "eval.json"
+    if p.is_file() and (folder / "summary.json").stat().st_mtime <= p.stat().st_mtime:
+        ev = json.loads(p.read_text())
+        e = ev["eval"]
+        if e["episodes"] == episodes and e["seed"] == seed and (ev["nominal_only"] or e["grid"] == grid) \
+                and (episode_length is None or e["episode_length"] == episode_length) \
+                and (nominal_only or not ev["nominal_only"]):
+            log(f"reusing {p}")
+            return ev
+    log(f"evaluating {folder}")
+    return evaluate_run_folder(folder, grid, episodes, seed=seed, episode_length=episode_length,
+                               nominal_only=nominal_only, progress=progress)
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+# ---------------------------------------------------------------------------- aggregation
+def seed_values(ev: dict, metric: str, alpha: Optional[float] = None) -> np.ndarray:
+    """One value per training seed (runs of ``alpha`` only, when given)."""
+    out = []
+    for r in ev["runs"]:
+        if alpha is not None and (r["alpha"] is None or abs(r["alpha"] - alpha) > 1e-9):
+            continue
+        v = r["nominal"]["mean"] if metric == "nominal" else r[metric]
+        out.append(np.nan if v is None else v)
+    return np.asarray(out, np.float64)
+
+
+def alphas_of(ev: dict) -> list[float]:
+    return sorted({r["alpha"] for r in ev["runs"] if r["alpha"] is not None})
+
+
+def stat(values) -> dict:
+    m, se = plots.mean_se(values)
+    return {"mean": float(m), "se": float(se), "n": int(np.sum(np.isfinite(values)))}
+
+
+def aggregate(ev: dict, metrics: Sequence[str], sweep: bool) -> dict:
+    """{metric: {mean, se, n[, alpha]}} over seeds; for a sweep, the best alpha per metric
+    (highest mean over seeds) and the full per-alpha breakdown."""
+    if not sweep:
+        return {"cells": {k: stat(seed_values(ev, k)) for k in metrics}}
+    per_alpha = {a: {k: stat(seed_values(ev, k, a)) for k in metrics} for a in alphas_of(ev)}
+    cells = {}
+    for k in metrics:
+        finite = {a: v[k] for a, v in per_alpha.items() if np.isfinite(v[k]["mean"])}
+        if finite:
+            best = max(finite, key=lambda a: finite[a]["mean"])
+            cells[k] = {**finite[best], "alpha": best}
+        else:
+            cells[k] = {"mean": float("nan"), "se": float("nan"), "n": 0, "alpha": None}
+    return {"cells": cells, "per_alpha": {f"{a:g}": v for a, v in per_alpha.items()}}
+
+
+def point_curve(ev: dict, alpha: Optional[float] = None):
+    """Per grid point: mean and standard error over seeds of R_k (runs of ``alpha`` only)."""
+    rows = [r["per_point_mean"] for r in ev["runs"]
+            if alpha is None or (r["alpha"] is not None and abs(r["alpha"] - alpha) < 1e-9)]
+    vals = np.asarray([[np.nan if v is None else v for v in row] for row in rows], np.float64)
+    return plots.mean_se(vals, axis=0)
+
+
+def read_metrics(folder: Path) -> list[dict]:
+    p = folder / "metrics.jsonl"
+    if not p.is_file():
+        return []
+    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
+
+
+# -------------------------------------------------------------------------------- output
+def fmt(mean: float, se: float, unit: float) -> str:
+    if mean is None or not np.isfinite(mean):
+        return "n/a"
+    digits = 2 if unit > 1 else 1
+    return f"{mean / unit:.{digits}f} ± {se / unit:.{digits}f}"
+
+
+def fmt_paper(cell) -> str:
+    return "-" if cell is None else f"{cell[0]:g} ± {cell[1]:g}"
+
+
+def md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def unit_note(envs: Sequence[str]) -> str:
+    units = {e: paper.scale(e) for e in envs}
+    parts = []
+    if any(u == 1e3 for u in units.values()):
+        parts.append("returns x 10^3")
+    if any(u == 1e5 for u in units.values()):
+        parts.append("HumanoidStandup x 10^5")
+    if any(u == 1.0 for u in units.values()):
+        parts.append(f"{', '.join(e for e, u in units.items() if u == 1.0)} in raw returns")
+    return "; ".join(parts)
+
+
+def budget_note(args, protocol_steps: str, steps_used: dict, nominal_only: bool = False) -> str:
+    reduced = []
+    if args.seeds != paper.PAPER_SEEDS:
+        reduced.append(f"seeds={args.seeds} (paper 10)")
+    if not nominal_only and args.grid != 10:
+        reduced.append(f"grid={args.grid} (protocol 10)")
+    if args.episodes != 30:
+        reduced.append(f"episodes={args.episodes} (protocol 30)")
+    if getattr(args, "episode_length", None) is not None:
+        reduced.append(f"episode_length={args.episode_length} (protocol 1000)")
+    if args.steps is not None:
+        reduced.append(f"steps={args.steps} (protocol {protocol_steps})")
+    lines = ["Training steps per run: " + ", ".join(f"{e} {s:,}" for e, s in steps_used.items()) + "."]
+    if reduced:
+        lines.append("**Reduced budget** (" + "; ".join(reduced) + "): these numbers are not comparable with the paper's.")
+    else:
+        lines.append("Full protocol budget.")
+    return "\n".join(lines)
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_json(path: Path, obj) -> None:
+    def default(x):
+        if isinstance(x, (np.floating, np.integer)):
+            return x.item()
+        if isinstance(x, np.ndarray):
+            return x.tolist()
+        raise TypeError(type(x))
+
+    write_text_atomic(path, json.dumps(obj, indent=2, default=default, allow_nan=True))
+
+
+def set_figures(env: str, evals: dict[str, tuple[dict, Optional[float]]], fig_dir: Path) -> list[Path]:
+    """Return vs parameter (1-D) or heatmaps (2-D, 3-D averaged over the third) of R_k, mean
+    over seeds, one curve / panel per method: ``evals[label] = (eval dict, alpha or None)``."""
+    evals = {k: v for k, v in evals.items() if not v[0]["nominal_only"]}
+    if not evals:
+        return []
+    first = next(iter(evals.values()))[0]
+    pts = np.asarray(first["points"], np.float64)
+    names = first["set"]["names"]
+    if pts.shape[1] == 1:
+        curves = {}
+        for label, (ev, alpha) in evals.items():
+            m, se = point_curve(ev, alpha)
+            curves[label] = (pts[:, 0], m, se)
+        path = fig_dir / f"{env}_return_vs_{names[0]}.png"
+        plots.return_vs_param(curves, names[0], title=f"{env}: mean return per grid point",
+                              reference=first["set"]["reference"][0], path=path)
+        return [path]
+    values = {label: point_curve(ev, alpha)[0] for label, (ev, alpha) in evals.items()}
+    path = fig_dir / f"{env}_heatmap.png"
+    plots.heatmaps(pts, values, names, title=f"{env}: mean return per grid point", path=path)
+    return [path]
+
+
+def learning_figure(env: str, folders: dict[str, Path], fig_dir: Path) -> Path:
+    curves = {}
+    for label, folder in folders.items():
+        rows = read_metrics(folder)
+        for sub, curve in plots.curves_from_metrics(rows).items():
+            curves[label if sub == "all" else f"{label} {sub}"] = curve
+    path = fig_dir / f"{env}_learning_curves.png"
+    plots.learning_curves(curves, title=f"{env}: training return (mean ± s.e. over seeds)", path=path)
+    return path
+
+
+def alpha_figure(env: str, metric: str, sweep_key: str, stats: dict, baselines: Sequence[str], labels: dict,
+                 fig_dir: Path, unit: float) -> Optional[Path]:
+    per_alpha = stats.get(sweep_key, {}).get("per_alpha")
+    if not per_alpha:
+        return None
+    alphas = sorted(float(a) for a in per_alpha)
+    m = [per_alpha[f"{a:g}"][metric]["mean"] / unit for a in alphas]
+    se = [per_alpha[f"{a:g}"][metric]["se"] / unit for a in alphas]
+    base = {labels[b]: (stats[b]["cells"][metric]["mean"] / unit, stats[b]["cells"][metric]["se"] / unit)
+            for b in baselines if b in stats and np.isfinite(stats[b]["cells"][metric]["mean"])}
+    path = fig_dir / f"{env}_{metric}_vs_alpha.png"
+    ylabel = {"nominal": "nominal return", "average": "average over grid", "worst": "worst case"}[metric]
+    if unit != 1.0:
+        ylabel += f" (x{unit:.0e})"
+    plots.perf_vs_alpha(alphas, {labels[sweep_key]: (m, se)}, baselines=base, title=f"{env}: {ylabel} vs alpha",
+                        ylabel=ylabel, path=path)
+    return path
+
+
+def run_table(*, name: str, title: str, args, extra: Sequence[str], methods: Sequence[Method],
+              columns: Sequence[tuple[str, str, str]], paper_table: dict, paper_methods: dict[str, str],
+              metrics: Sequence[str], nominal_only: bool, steps_of, protocol_steps: str,
+              description: str, alpha_metrics: Sequence[str], paper_extra=None) -> dict:
+    """The whole flow of one table (see the module docstring).
+
+    ``columns``: (header, method key, metric); a method key absent from ``methods`` (M2TD3) is
+    a paper-only column. ``paper_table[env][paper key]`` gives the paper's cell, with
+    ``paper_methods[method key] = paper key``; a cell is ``(mean, se)`` or ``{metric: (mean, se)}``
+    (the paper's "mean" is our "average").
+    """
+    out = Path(args.out)
+    fig_dir = out / "figures"
+    t0 = time.time()
+    stats, evals, steps_used, figures = {}, {}, {}, []
+    for env in args.envs:
+        steps = steps_of(env)
+        steps_used[env] = steps
+        folders = {}
+        for m in methods:
+            folder = out / "runs" / env / m.key
+            folders[m.key] = train(folder, env, m, steps=steps, seeds=args.seeds, alphas=args.alphas, extra=extra,
+                                   progress=args.progress, dry_run=args.dry_run)
+        if args.dry_run:
+            continue
+        stats[env], evals[env] = {}, {}
+        for m in methods:
+            ev = evaluate(folders[m.key], grid=args.grid, episodes=args.episodes, seed=args.seed,
+                          episode_length=args.episode_length, nominal_only=nominal_only, progress=args.progress)
+            evals[env][m.key] = ev
+            stats[env][m.key] = aggregate(ev, metrics, m.sweep)
+        labels = {m.key: m.label for m in methods}
+        unit = paper.scale(env)
+        if not nominal_only:
+            curves = {}
+            for m in methods:
+                for metric in alpha_metrics[:1]:
+                    alpha = stats[env][m.key]["cells"][metric].get("alpha") if m.sweep else None
+                    label = m.label + (f" (α={alpha:g})" if alpha is not None else "")
+                    curves[label] = (evals[env][m.key], alpha)
+            figures += set_figures(env, curves, fig_dir)
+        figures.append(learning_figure(env, {m.label: folders[m.key] for m in methods}, fig_dir))
+        for sweep in (m for m in methods if m.sweep):
+            for metric in alpha_metrics:
+                p = alpha_figure(env, metric, sweep.key, stats[env], [m.key for m in methods if not m.sweep],
+                                 labels, fig_dir, unit)
+                if p is not None:
+                    figures.append(p)
+    if args.dry_run:
+        return {}
+
+    header = ["env"] + [c[0] for c in columns]
+    rows = []
+    for env in args.envs:
+        unit = paper.scale(env)
+        row_label = paper.PAPER_ROW.get(env, env)
+        ours = [f"**{row_label}** (ours)"]
+        theirs = [f"{row_label} (paper)"]
+        for _, key, metric in columns:
+            if key in stats[env]:
+                c = stats[env][key]["cells"][metric]
+                txt = fmt(c["mean"], c["se"], unit)
+                if c.get("alpha") is not None:
+                    txt += f" (α={c['alpha']:g})"
+                ours.append(txt)
+            else:
+                ours.append("not run")
+            pcell = paper_table.get(env, {}).get(paper_methods.get(key, key))
+            if isinstance(pcell, dict):
+                pcell = pcell.get("mean" if metric == "average" else metric)
+            theirs.append(fmt_paper(pcell))
+        rows += [ours, theirs]
+
+    sweep_methods = [m for m in methods if m.sweep]
+    alpha_keys = sorted({a for env in args.envs for m in sweep_methods for a in stats[env][m.key].get("per_alpha", {})},
+                        key=float)
+    alpha_rows = []
+    for env in args.envs:
+        unit = paper.scale(env)
+        for m in sweep_methods:
+            pa = stats[env][m.key].get("per_alpha", {})
+            for metric in alpha_metrics:
+                cells = [fmt(pa[a][metric]["mean"], pa[a][metric]["se"], unit) if a in pa else "-" for a in alpha_keys]
+                alpha_rows.append([paper.PAPER_ROW.get(env, env), m.label, metric, *cells])
+    alpha_header = ["env", "method", "metric"] + [f"α={float(a):g}" for a in alpha_keys]
+
+    md = [f"# {title}", "", description, "",
+          f"Mean ± standard error over {args.seeds} training seed(s) (values in the paper's units: "
+          f"{unit_note(args.envs)}); the row below each env is the paper's own cell. α = the best "
+          f"expectile of the sweep for that column (highest mean over seeds).", "",
+          budget_note(args, protocol_steps, steps_used, nominal_only),
+          f"Evaluation: grid={args.grid} points per dimension, {args.episodes} episodes per point, "
+          f"deterministic policy, eval seed {args.seed}" + (
+              f", episodes capped at {args.episode_length} steps" if args.episode_length else "") + ".", "",
+          md_table(header, rows), ""]
+    if alpha_rows:
+        md += ["## Every expectile", "", md_table(alpha_header, alpha_rows), ""]
+    if paper_extra:
+        md += [paper_extra(stats), ""]
+    md += ["## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in figures] + [""]
+    md += [f"Wall time {time.time() - t0:.0f} s."]
+    write_text_atomic(out / f"{name}.md", "\n".join(md) + "\n")
+    result = {"table": name, "args": dataclasses.asdict(args), "run_overrides": list(extra), "steps": steps_used,
+              "stats": stats, "paper": {e: paper_table.get(e) for e in args.envs},
+              "figures": [str(p) for p in figures]}
+    write_json(out / f"{name}.json", result)
+    log(f"wrote {out / (name + '.md')}, {out / (name + '.json')} and {len(figures)} figure(s)")
+    return result

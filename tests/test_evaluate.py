@@ -1,0 +1,228 @@
+"""Robust grid evaluation: equality with a plain Python loop, the protocol's statistics,
+chunking invariance, vmapped runs, changed physics, the CLI and its refusals; one MJX check."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from expectjax import config as config_lib
+from expectjax import evaluate
+from expectjax.toy import PointMass
+from expectjax.train import make_train
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = dict(env="pointmass", steps=1000, learning_starts=500, hidden=[16, 16], num_envs=4, chunk_steps=500,
+            progress=False, tensorboard=False)
+
+
+@pytest.fixture(scope="module")
+def toy():
+    env = PointMass()
+    trainer = make_train(config_lib.make(**{k: v for k, v in TINY.items()}), env)
+    ev = evaluate.make_evaluator(env, evaluate.policy_fn(trainer))
+    obs = jnp.zeros((env.observation_size,), jnp.float32)
+    actors = [trainer.actor.init(jax.random.key(s), obs) for s in (1, 2)]
+    return env, trainer, ev, actors
+
+
+def python_loop(env, act, params, head, omegas, episodes, key, T):
+    """The protocol written plainly: one episode at a time, stop at the first done."""
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    keys = evaluate.episode_keys(key, episodes)
+    out = np.zeros((len(omegas), episodes))
+    for k, omega in enumerate(np.asarray(omegas)):
+        for e in range(episodes):
+            s = reset(keys[e], jnp.asarray(omega))
+            ret = 0.0
+            for _ in range(T):
+                s = step(s, act(params, s.obs, head))
+                ret += float(s.reward)
+                if float(s.done) > 0:
+                    break
+            out[k, e] = ret
+    return out
+
+
+def test_grid_equals_python_loop(toy):
+    env, trainer, ev, actors = toy
+    key = jax.random.key(7)
+    omegas = env.uset.grid(3)
+    got = evaluate.evaluate_grid(ev, actors[0], 0, points_per_dim=3, episodes=2, key=key)
+    want = python_loop(env, jax.jit(evaluate.policy_fn(trainer)), actors[0], 0, omegas, 2, key, env.episode_length)
+    np.testing.assert_allclose(got.returns, want, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(got.points, np.asarray(omegas))
+    # the protocol's statistics on the per-point means
+    np.testing.assert_allclose(got.mean, want.mean(1), rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(got.worst, want.mean(1).min(), rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(got.average, want.mean(1).mean(), rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(got.worst_point, np.asarray(omegas)[want.mean(1).argmin()])
+
+
+def test_early_termination_stops_counting():
+    """A policy pushing right leaves |x| < 2 well before 50 steps: the return is the sum of the
+    rewards up to and including the terminating step, and the episode_length cap cuts it."""
+    env = PointMass()
+    push = lambda p, obs, h: jnp.ones((1,), jnp.float32)  # noqa: E731
+    key = jax.random.key(0)
+    omegas = jnp.asarray([[0.5], [3.0]])
+    full = evaluate.make_evaluator(env, push).returns(None, 0, omegas, key, episodes=2, chunk_size=4)
+    want = python_loop(env, push, None, 0, omegas, 2, key, env.episode_length)
+    np.testing.assert_allclose(full, want, rtol=1e-5, atol=1e-4)
+    s = env.reset(evaluate.episode_keys(key, 2)[0], omegas[0])
+    steps, rewards = 0, []
+    while float(s.done) == 0:
+        s = env.step(s, jnp.ones((1,)))
+        rewards.append(float(s.reward))
+        steps += 1
+    assert steps < env.episode_length and s.info["truncation"] == 0  # a true termination
+    np.testing.assert_allclose(full[0, 0], sum(rewards), rtol=1e-5)
+    capped = evaluate.make_evaluator(env, push, episode_length=3).returns(None, 0, omegas, key, episodes=2, chunk_size=4)
+    np.testing.assert_allclose(capped[0, 0], sum(rewards[:3]), rtol=1e-5)
+
+
+def test_summarize_by_hand():
+    r = np.array([[[1.0, 3.0], [5.0, 7.0], [0.0, 2.0]]])  # 1 run, K = 3 points, E = 2
+    s = evaluate.summarize(r)
+    np.testing.assert_array_equal(s["mean"], [[2.0, 6.0, 1.0]])  # R_k
+    np.testing.assert_array_equal(s["std"], [[1.0, 1.0, 1.0]])  # ddof 0
+    np.testing.assert_array_equal(s["worst"], [1.0])  # min_k R_k
+    np.testing.assert_array_equal(s["average"], [3.0])  # mean_k R_k
+    np.testing.assert_array_equal(s["worst_index"], [2])
+
+
+def test_chunking_does_not_change_results(toy):
+    env, trainer, ev, actors = toy
+    key = jax.random.key(3)
+    omegas = env.uset.grid(5)  # 5 points x 3 episodes = 15 slots
+    ref = evaluate.run_slots(ev, actors[0], 0, omegas, key, episodes=3, chunk_size=15)[0]
+    for c in (1, 4, 7, 64):  # 4 and 7 need padding; 64 > the slots
+        got = evaluate.run_slots(ev, actors[0], 0, omegas, key, episodes=3, chunk_size=c)[0]
+        np.testing.assert_allclose(got, ref, rtol=1e-6, atol=1e-5, err_msg=f"chunk {c}")
+    pure = jax.jit(lambda p, o, k: ev.returns(p, 0, o, k, episodes=3, chunk_size=4))(actors[0], omegas, key)
+    np.testing.assert_allclose(pure, ref, rtol=1e-6, atol=1e-5)
+
+
+def test_vmapped_runs_equal_single_runs(toy):
+    env, trainer, ev, actors = toy
+    key = jax.random.key(5)
+    omegas = env.uset.grid(3)
+    stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *actors)
+    both = evaluate.evaluate_grid(ev, stacked, jnp.zeros(2, jnp.int32), omegas=omegas, episodes=2, key=key, chunk_size=4)
+    assert both.returns.shape == (2, 3, 2) and both.worst.shape == (2,)
+    for i, a in enumerate(actors):
+        one = evaluate.evaluate_grid(ev, a, 0, omegas=omegas, episodes=2, key=key)
+        np.testing.assert_allclose(both.returns[i], one.returns, rtol=1e-6, atol=1e-5)
+    pure = ev.returns_runs(stacked, jnp.zeros(2, jnp.int32), omegas, key, episodes=2, chunk_size=5)
+    np.testing.assert_allclose(pure, both.returns, rtol=1e-6, atol=1e-5)
+    assert not np.allclose(both.returns[0], both.returns[1])  # two policies, two answers
+
+
+def test_omega_changes_the_physics(toy):
+    env, trainer, ev, actors = toy
+    key = jax.random.key(11)
+    ref = evaluate.evaluate_nominal(ev, actors[0], 0, episodes=3, key=key)
+    np.testing.assert_allclose(ref.omega, env.uset.reference)
+    heavy = evaluate.evaluate_grid(ev, actors[0], 0, omegas=jnp.asarray([[1.0], [3.0]]), episodes=3, key=key)
+    np.testing.assert_allclose(heavy.returns[0], ref.returns, rtol=1e-6)  # omega = reference: same episodes
+    assert np.all(np.abs(heavy.returns[1] - ref.returns) > 1e-3)  # same initial states, other mass
+
+
+def test_default_chunk_respects_the_memory_budget():
+    env = PointMass()
+    b = evaluate.bytes_per_slot(env)
+    assert b > 0
+    assert evaluate.default_chunk_size(env, 1000, n_runs=4, memory_bytes=40 * b) == 10
+    assert evaluate.default_chunk_size(env, 1000, n_runs=1, memory_bytes=35 * b) == 35  # ceil(1000/29) chunks of 35
+    assert evaluate.default_chunk_size(env, 30, n_runs=1, memory_bytes=1 << 40) == 30  # never beyond the slots
+    assert evaluate.balanced_chunk(10, 4) == 4 and evaluate.balanced_chunk(9, 4) == 3
+
+
+# ---------------------------------------------------------------------------- CLI
+@pytest.fixture(scope="module")
+def toy_folder(tmp_path_factory):
+    from expectjax import run
+
+    out = tmp_path_factory.mktemp("toyrun") / "run"
+    args = [f"{k}={config_lib._dump(v)}" for k, v in TINY.items()]
+    assert run.main(args + ["algo=expectrl", "alpha=0.2,0.4", "seeds=2", f"out={out}"]) == 0
+    return out
+
+
+def test_cli_writes_eval_json_and_csv(toy_folder):
+    res = subprocess.run([sys.executable, "-m", "expectjax.evaluate", f"run={toy_folder}", "grid=4", "episodes=3",
+                          "chunk=5", "progress=false"], cwd=REPO, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    ev = json.loads((toy_folder / "eval.json").read_text())
+    runs = json.loads((toy_folder / "runs.json").read_text())
+    assert [r["name"] for r in ev["runs"]] == [r["name"] for r in runs] and len(runs) == 4
+    assert ev["eval"]["grid"] == 4 and ev["eval"]["episodes"] == 3 and ev["eval"]["chunk"] == 5
+    assert len(ev["points"]) == 4 and ev["set"]["names"] == ["mass"]
+    for r in ev["runs"]:
+        assert r["worst"] == pytest.approx(min(r["per_point_mean"]))
+        assert r["average"] == pytest.approx(np.mean(r["per_point_mean"]))
+        assert r["nominal"]["episodes"] == 3 and np.isfinite(r["nominal"]["mean"])
+    lines = (toy_folder / "eval.csv").read_text().strip().splitlines()
+    assert lines[0] == "run,seed,alpha,mass,mean_return,std_return"
+    rows = [line.split(",") for line in lines[1:]]
+    assert len(rows) == 4 * 4  # runs x points
+    assert {(r[1], r[2]) for r in rows} == {("0", "0.2"), ("1", "0.2"), ("0", "0.4"), ("1", "0.4")}
+    by_run = {}
+    for r in rows:
+        by_run.setdefault(int(r[0]), []).append(float(r[4]))
+    for r in ev["runs"]:
+        np.testing.assert_allclose(by_run[r["index"]], r["per_point_mean"], rtol=1e-5)
+    # the same numbers from the function the training CLI will call
+    again = evaluate.evaluate_run_folder(toy_folder, 4, 3, chunk=7, progress=False, write=False)
+    for a, b in zip(again["runs"], ev["runs"]):
+        np.testing.assert_allclose(a["per_point_mean"], b["per_point_mean"], rtol=1e-5)
+        assert a["nominal"]["mean"] == pytest.approx(b["nominal"]["mean"], rel=1e-5)
+
+
+@pytest.mark.parametrize("bad", [
+    ["run=/nonexistent/folder"],
+    ["run={folder}", "grid=1"],
+    ["run={folder}", "episodes=0"],
+    ["run={folder}", "colour=red"],
+    ["run={folder}", "grid=ten"],
+    ["grid=3"],
+    ["run={empty}"],
+])
+def test_cli_bad_input_exits_2_writing_nothing(bad, toy_folder, tmp_path, capsys):
+    folder = tmp_path / "copy"
+    import shutil
+
+    shutil.copytree(toy_folder, folder, ignore=shutil.ignore_patterns("eval.*"))
+    before = sorted(p.name for p in folder.rglob("*"))
+    argv = [a.format(folder=folder, empty=tmp_path) for a in bad]
+    assert evaluate.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("expectjax.evaluate: error:")
+    assert sorted(p.name for p in folder.rglob("*")) == before
+
+
+def test_cli_exit_code_through_python_m():
+    res = subprocess.run([sys.executable, "-m", "expectjax.evaluate", "run=/nonexistent", "grid=3"], cwd=REPO,
+                         capture_output=True, text=True)
+    assert res.returncode == 2 and "no such folder" in res.stderr
+
+
+# ---------------------------------------------------------------------------- MJX
+@pytest.mark.slow
+def test_mjx_hopper1_tiny_grid():
+    """A random-init policy on hopper1 (friction grid of 2 points, 2 episodes of 20 steps)."""
+    envs = pytest.importorskip("expectjax.envs")
+    env = envs.make("hopper1", episode_length=20)
+    trainer = make_train(config_lib.make(env="hopper1", hidden=[8]), env)
+    actor = trainer.actor.init(jax.random.key(0), jnp.zeros((env.observation_size,), jnp.float32))
+    ev = evaluate.make_evaluator(env, evaluate.policy_fn(trainer))
+    res = evaluate.evaluate_grid(ev, actor, 0, points_per_dim=2, episodes=2, key=jax.random.key(0))
+    assert res.returns.shape == (2, 2) and np.all(np.isfinite(res.returns))
+    np.testing.assert_allclose(res.points[:, 0], [0.1, 3.0])
+    assert np.all(res.returns > 0) and np.all(res.returns <= 20 * 4)  # healthy reward 1 + small terms per step
+    assert res.worst == pytest.approx(res.mean.min()) and res.average == pytest.approx(res.mean.mean())

@@ -1,0 +1,152 @@
+"""The table scripts on the toy env at a tiny budget, the plotting functions, the paper's numbers."""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from expectjax import plots  # noqa: E402
+from experiments import paper_numbers as paper  # noqa: E402
+
+PNG = b"\x89PNG\r\n\x1a\n"
+TINY_RUN = ["run.learning_starts=500", "run.hidden=16,16", "run.num_envs=4", "run.chunk_steps=500"]
+
+
+def is_png(p: Path) -> bool:
+    return p.is_file() and p.read_bytes()[:8] == PNG
+
+
+# ----------------------------------------------------------------------- table scripts
+def test_table2_on_the_toy(tmp_path, capfd):
+    from experiments import table2_robust
+
+    out = tmp_path / "t2"
+    argv = ["envs=pointmass", "seeds=2", "steps=1000", "grid=3", "episodes=2", "alphas=0.2,0.5",
+            "algos=td3,expectrl", f"out={out}", "progress=false", *TINY_RUN]
+    assert table2_robust.run(argv) == 0
+    md = (out / "table2.md").read_text()
+    assert "| env | TD3 mean | ExpectRL mean | Auto mean | TD3 worst | ExpectRL worst | Auto worst |" in md
+    assert "**pointmass** (ours)" in md and "pointmass (paper)" in md and "Reduced budget" in md
+    ours = next(line for line in md.splitlines() if line.startswith("| **pointmass** (ours)"))
+    assert ours.count("±") == 4 and ours.count("not run") == 2 and "(α=" in ours  # Auto not run here
+    assert "| pointmass | ExpectRL | worst |" in md  # the per-expectile table
+    res = json.loads((out / "table2.json").read_text())
+    cell = res["stats"]["pointmass"]["td3"]["cells"]["worst"]
+    ev = json.loads((out / "runs" / "pointmass" / "td3" / "eval.json").read_text())
+    worst = [r["worst"] for r in ev["runs"]]
+    assert cell["n"] == 2 and cell["mean"] == pytest.approx(np.mean(worst))
+    assert cell["se"] == pytest.approx(np.std(worst, ddof=1) / np.sqrt(2))
+    best = res["stats"]["pointmass"]["expectrl"]["cells"]["worst"]
+    per_alpha = res["stats"]["pointmass"]["expectrl"]["per_alpha"]
+    assert best["mean"] == pytest.approx(max(v["worst"]["mean"] for v in per_alpha.values()))
+    figs = {p.name for p in (out / "figures").iterdir()}
+    assert figs == {"pointmass_return_vs_mass.png", "pointmass_learning_curves.png",
+                    "pointmass_worst_vs_alpha.png", "pointmass_average_vs_alpha.png"}
+    assert all(is_png(out / "figures" / f) for f in figs)
+    # the same command again reuses the trained and evaluated folders
+    capfd.readouterr()
+    assert table2_robust.run(argv) == 0
+    err = capfd.readouterr().err
+    assert err.count("reusing") == 4 and "training" not in err
+
+
+def test_table1_on_the_toy_nominal_only(tmp_path):
+    from experiments import table1_nominal
+
+    out = tmp_path / "t1"
+    assert table1_nominal.run(["envs=pointmass", "seeds=1", "steps=1000", "episodes=3", "alphas=0.2,0.5",
+                               "algos=expectrl", f"out={out}", "progress=false", *TINY_RUN]) == 0
+    md = (out / "table1.md").read_text()
+    assert "| env | TD3 twin critic | TD3 1 critic | ExpectRL best expectile | AutoExpectRL |" in md
+    ev = json.loads((out / "runs" / "pointmass" / "expectrl" / "eval.json").read_text())
+    assert ev["nominal_only"] and ev["points"] == []
+    assert {p.name for p in (out / "figures").iterdir()} == {"pointmass_learning_curves.png",
+                                                             "pointmass_nominal_vs_alpha.png"}
+
+
+def test_dry_run_prints_the_protocol_commands(capsys):
+    from experiments import table1_nominal, table3_dr
+
+    assert table3_dr.run(["envs=hopper3,walker1", "dry_run=true", "out=/tmp/never"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 4 and all("dr=true" in x and "seeds=10" in x for x in lines)
+    assert "steps=5000000" in lines[0] and "alpha=0.2,0.3,0.4,0.5" in lines[0] and "steps=2000000" in lines[2]
+    assert table1_nominal.run(["dry_run=true", "out=/tmp/never"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 5 * 4 and all("steps=3000000" in x for x in lines)
+    assert not Path("/tmp/never").exists()
+
+
+@pytest.mark.parametrize("argv", [["envs=nowhere"], ["seeds=0"], ["grid=1"], ["colour=red"], ["run.env=hopper"],
+                                  ["algos=m2td3"]])
+def test_scripts_refuse_bad_arguments(argv, capsys):
+    from experiments import common, table2_robust
+
+    assert common.main_guard(table2_robust.run, argv + ["dry_run=true"]) == 2
+    assert "error:" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------ plots
+def test_plots_write_pngs(tmp_path):
+    x = np.linspace(0.1, 3.0, 10)
+    plots.return_vs_param({"TD3": (x, np.sin(x), 0.1 * np.ones(10)), "ExpectRL": (x, np.cos(x), None)}, "friction",
+                          reference=1.0, path=tmp_path / "curve.png")
+    g = np.stack(np.meshgrid(np.linspace(0, 1, 4), np.linspace(2, 3, 5), indexing="ij"), -1).reshape(-1, 2)
+    plots.heatmaps(g, {"a": g[:, 0] + g[:, 1], "b": g[:, 0] * g[:, 1]}, ["p0", "p1"], path=tmp_path / "heat2.png")
+    g3 = np.array([(a, b, c) for a in range(3) for b in range(2) for c in range(4)], float)
+    plots.heatmaps(g3, {"m": g3.sum(1)}, ["p0", "p1", "p2"], path=tmp_path / "heat3.png")
+    rows = [{"step": s, "run": r, "alpha": a, "return": None if (s == 100 and r == 0) else s * (r + 1)}
+            for s in (100, 200) for r in (0, 1) for a in (0.2, None)]
+    curves = plots.curves_from_metrics(rows)
+    assert set(curves) == {"alpha=0.2", "all"}
+    steps, m, se = curves["all"]
+    np.testing.assert_array_equal(steps, [100, 200])
+    np.testing.assert_allclose(m, [200, 300])  # step 100: run 0 has no finished episode, only run 1 counts
+    np.testing.assert_allclose(se, [0, np.std([200, 400], ddof=1) / np.sqrt(2)])
+    plots.learning_curves(curves, path=tmp_path / "learn.png")
+    plots.perf_vs_alpha([0.2, 0.3, 0.4, 0.5], {"ExpectRL": ([1, 2, 3, 2], [0.1, 0.2, 0.1, 0.3])},
+                        baselines={"TD3": (1.5, 0.2)}, path=tmp_path / "alpha.png")
+    for name in ("curve", "heat2", "heat3", "learn", "alpha"):
+        assert is_png(tmp_path / f"{name}.png"), name
+
+
+def test_grid_2d_averages_over_the_third_parameter():
+    g3 = np.array([(a, b, c) for a in (0.0, 1.0) for b in (5.0, 6.0, 7.0) for c in (10.0, 20.0)])
+    x0, x1, z = plots.grid_2d(g3, g3[:, 0] + g3[:, 1] + g3[:, 2])
+    np.testing.assert_array_equal(x0, [0, 1])
+    np.testing.assert_array_equal(x1, [5, 6, 7])
+    np.testing.assert_allclose(z, np.add.outer(x0, x1) + 15.0)  # mean over c of c is 15
+
+
+def test_mean_se():
+    m, se = plots.mean_se([1.0, 2.0, 3.0, np.nan])
+    assert m == pytest.approx(2.0) and se == pytest.approx(1.0 / np.sqrt(3))
+    m, se = plots.mean_se([4.0])
+    assert m == 4.0 and se == 0.0
+
+
+# ----------------------------------------------------------------------- paper numbers
+def test_paper_numbers_cover_every_cell():
+    assert set(paper.TABLE1) == {"ant", "halfcheetah", "hopper", "walker2d", "humanoidstandup"}
+    assert all(set(v) == {"td3", "td3_single", "expectrl", "auto"} for v in paper.TABLE1.values())
+    sets = {f"{e}{i}" for e in ("ant", "halfcheetah", "hopper", "walker", "humanoidstandup") for i in (1, 2, 3)}
+    assert set(paper.TABLE2) == set(paper.TABLE3) == set(paper.BEST_ALPHA_DR) == sets
+    for table, methods in ((paper.TABLE2, {"td3", "expectrl", "auto"}), (paper.TABLE3, {"expectrl_dr", "m2td3", "td3_dr"})):
+        for cells in table.values():
+            assert set(cells) == methods
+            for c in cells.values():
+                assert set(c) == {"mean", "worst"} and all(len(v) == 2 and v[1] >= 0 for v in c.values())
+    # spot checks against the LaTeX
+    assert paper.TABLE1["hopper"]["expectrl"] == (3.10, 0.05)
+    assert paper.TABLE2["walker1"]["expectrl"]["worst"] == (2.77, 0.15)
+    assert paper.TABLE3["ant3"]["td3_dr"]["worst"] == (-0.32, 0.03)
+    assert paper.scale("humanoidstandup2") == 1e5 and paper.scale("hopper1") == 1e3 and paper.scale("pointmass") == 1.0
+    from expectjax import envs
+
+    assert sets == set(envs.SET_NAMES)
