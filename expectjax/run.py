@@ -95,10 +95,20 @@ def default_out(c: Config) -> Path:
 
 
 def prepare_out(c: Config) -> Path:
+    """The output folder; an existing non-empty one only with overwrite=true, and only if it is a
+    run folder (it holds config.json), whose old results are then removed, not appended to."""
     out = Path(c.out) if c.out else default_out(c)
-    if out.exists() and any(out.iterdir()) and not c.overwrite:
-        raise ConfigError(f"out={str(out)!r} exists and is not empty; pass overwrite=true or name another folder")
+    if out.exists() and any(out.iterdir()):
+        if not c.overwrite:
+            raise ConfigError(f"out={str(out)!r} exists and is not empty; pass overwrite=true or name another folder")
+        if not (out / "config.json").is_file():
+            raise ConfigError(f"out={str(out)!r} is not empty and not a run folder (no config.json): not overwriting it")
     return out
+
+
+def clear_run_folder(out: Path) -> None:
+    if out.exists() and (out / "config.json").is_file():
+        shutil.rmtree(out)
 
 
 def write_json_atomic(path: Path, obj: Any) -> None:
@@ -398,6 +408,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as e:
         print(f"expectjax.run: error: {e}", file=sys.stderr)
         return 2
+    if not c.resume:
+        clear_run_folder(out)  # overwrite=true: start fresh files
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     try:

@@ -42,6 +42,16 @@ def test_existing_folder_needs_overwrite(tmp_path, capsys):
     (tmp_path / "keep.txt").write_text("x")
     assert run.main(TINY + [f"out={tmp_path}"]) == 2
     assert "overwrite=true" in capsys.readouterr().err
+    assert run.main(TINY + [f"out={tmp_path}", "overwrite=true"]) == 2  # not a run folder: never deleted
+    assert "not a run folder" in capsys.readouterr().err and (tmp_path / "keep.txt").exists()
+
+
+def test_overwrite_starts_fresh(tmp_path):
+    out = tmp_path / "again"
+    assert run.main(TINY + [f"out={out}"]) == 0
+    n = len((out / "metrics.jsonl").read_text().splitlines())
+    assert run.main(TINY + [f"out={out}", "overwrite=true"]) == 0
+    assert len((out / "metrics.jsonl").read_text().splitlines()) == n  # replaced, not appended
 
 
 def test_help(capsys):
