@@ -249,11 +249,12 @@ def read_metrics(folder: Path) -> list[dict]:
 
 
 # -------------------------------------------------------------------------------- output
-def fmt(mean: float, se: float, unit: float) -> str:
+def fmt(mean: float, se: float, unit: float, n: int = 2) -> str:
+    """``mean ± se`` in the paper's unit; with one seed the standard error is undefined: ``± -``."""
     if mean is None or not np.isfinite(mean):
         return "n/a"
     digits = 2 if unit > 1 else 1
-    return f"{mean / unit:.{digits}f} ± {se / unit:.{digits}f}"
+    return f"{mean / unit:.{digits}f} ± " + (f"{se / unit:.{digits}f}" if n > 1 else "-")
 
 
 def fmt_paper(cell) -> str:
@@ -431,7 +432,7 @@ def run_table(*, name: str, title: str, args, extra: Sequence[str], methods: Seq
         for _, key, metric in columns:
             if key in stats[env]:
                 c = stats[env][key]["cells"][metric]
-                txt = fmt(c["mean"], c["se"], unit)
+                txt = fmt(c["mean"], c["se"], unit, c["n"])
                 if c.get("alpha") is not None:
                     txt += f" (α={c['alpha']:g})"
                 ours.append(txt)
@@ -452,7 +453,8 @@ def run_table(*, name: str, title: str, args, extra: Sequence[str], methods: Seq
         for m in sweep_methods:
             pa = stats[env][m.key].get("per_alpha", {})
             for metric in alpha_metrics:
-                cells = [fmt(pa[a][metric]["mean"], pa[a][metric]["se"], unit) if a in pa else "-" for a in alpha_keys]
+                cells = [fmt(pa[a][metric]["mean"], pa[a][metric]["se"], unit, pa[a][metric]["n"]) if a in pa else "-"
+                         for a in alpha_keys]
                 alpha_rows.append([paper.PAPER_ROW.get(env, env), m.label, metric, *cells])
     alpha_header = ["env", "method", "metric"] + [f"α={float(a):g}" for a in alpha_keys]
 
