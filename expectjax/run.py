@@ -216,7 +216,10 @@ class Session:
         return self.ckpt
 
     def save_checkpoint(self) -> None:
-        self.open_checkpoints().save(self.it * self.c.train_freq, self.state, {"it": self.it})
+        step = self.it * self.c.train_freq
+        ck = self.open_checkpoints()
+        if step not in ck.steps():  # e.g. resuming a finished run: its final state is saved already
+            ck.save(step, self.state, {"it": self.it})
 
     def restore(self) -> int:
         """Loads the newest good checkpoint; returns its step (0 and a fresh start if none)."""
@@ -330,17 +333,20 @@ class Session:
         if not hasattr(self, "_evaluator"):
             self._evaluator = evaluate.make_evaluator(self.env, evaluate.policy_fn(self.trainer))
         heads = jax.vmap(self.trainer.policy_head)(self.state)
-        D = len(np.asarray(self.env.uset.reference))
-        nom = evaluate.evaluate_nominal(self._evaluator, self.state.actor, heads, episodes=c.eval_episodes)
-        grid = None
-        if D:
-            grid = evaluate.evaluate_grid(self._evaluator, self.state.actor, heads, points_per_dim=c.eval_grid, episodes=c.eval_episodes)
+        ref = np.asarray(self.env.uset.reference, np.float32).reshape(1, -1)
+        D = ref.shape[1]
+        points = np.asarray(self.env.uset.grid(c.eval_grid), np.float32).reshape(-1, D) if D else ref[:0]
+        # the grid and the reference in one program (one compile), as evaluate_run_folder does
+        returns, _ = evaluate.run_slots(self._evaluator, self.state.actor, heads, np.concatenate([points, ref]),
+                                        jax.random.key(0), episodes=c.eval_episodes)
+        nominal = returns[:, -1].mean(-1)
+        grid = evaluate.summarize(returns[:, :-1]) if D else None
         with open(self.out / "evals.jsonl", "a") as f:
             for s in self.specs:
                 row = {"step": step, "run": s.index, "seed": s.seed, "alpha": s.alpha,
-                       "nominal": _finite_or_none(nom.mean[s.index]),
-                       "worst": None if grid is None else _finite_or_none(grid.worst[s.index]),
-                       "average": None if grid is None else _finite_or_none(grid.average[s.index])}
+                       "nominal": _finite_or_none(nominal[s.index]),
+                       "worst": None if grid is None else _finite_or_none(grid["worst"][s.index]),
+                       "average": None if grid is None else _finite_or_none(grid["average"][s.index])}
                 f.write(json.dumps(row) + "\n")
 
     def save_params(self) -> None:

@@ -119,3 +119,12 @@ def test_checkpoint_roundtrip_with_zero_size_leaves(tmp_path):
     np.testing.assert_array_equal(back["w"], state["w"])
     np.testing.assert_array_equal(jax.random.key_data(back["key"]), jax.random.key_data(state["key"]))
     ck.close()
+
+
+def test_resume_of_a_finished_run_is_a_no_op(tmp_path, uninterrupted):
+    out = tmp_path / "done"
+    shutil.copytree(uninterrupted, out)
+    before = _params(out)
+    r = _cli([f"resume={out}"])
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "from step 3000" in r.stderr and _params(out) == before
