@@ -60,7 +60,7 @@ class Config:
     progress: bool = True  # show a progress bar
     tensorboard: bool = True  # also write TensorBoard event files
     # --- long runs: checkpoints, resume, guards -------------------------------------------
-    ckpt_every: int = 100_000  # env steps per run between orbax checkpoints (0: only the final one)
+    ckpt_every: int = 100_000  # env steps per run between orbax checkpoints, at the chunk boundary reaching each multiple (0: only the final one)
     ckpt_keep: int = 2  # checkpoints kept
     resume: Optional[str] = None  # resume=FOLDER continues a killed run from its last checkpoint, with its saved config
     memory_limit_gb: Optional[float] = None  # device memory to plan for (None: what the device reports)
@@ -69,6 +69,11 @@ class Config:
     eval_every: int = 0  # also every this many env steps during training: evals.jsonl (0: never)
     eval_grid: int = 10  # grid points per dimension (10 / 100 / 1000 points for 1-D / 2-D / 3-D sets)
     eval_episodes: int = 30  # episodes per grid point
+    # --- devices and processes (docs/sharding.md) -------------------------------------------
+    devices: str = "all"  # devices (per process) the runs are split over: all | N; runs are padded to a multiple of the count
+    coordinator: Optional[str] = None  # HOST:PORT of process 0 of a multi-process run (jax.distributed); None: one process
+    num_processes: Optional[int] = None  # processes of a multi-process run (None: one process)
+    process_id: Optional[int] = None  # this process's index in 0..num_processes-1; process 0 writes the files
 
 
 def _smoke() -> dict[str, Any]:
@@ -142,6 +147,7 @@ def parse(args: list[str] | tuple[str, ...] = ()) -> Config:
         raise ConfigError(f"bad value for {key!r}: {_first_line(e)}") from None
     config: Config = OmegaConf.to_object(cfg)
     validate(config)
+    check_device_count(config)
     return config
 
 
@@ -228,8 +234,6 @@ def validate(c: Config) -> None:
     for k in ("ckpt_every", "eval_every"):
         if getattr(c, k) < 0:
             raise ConfigError(f"{k} must be >= 0 (0 disables); got {getattr(c, k)}")
-        if getattr(c, k) % c.chunk_steps:
-            raise ConfigError(f"{k} ({getattr(c, k)}) must be a multiple of chunk_steps ({c.chunk_steps})")
     if c.ckpt_keep < 1:
         raise ConfigError(f"ckpt_keep must be >= 1; got {c.ckpt_keep}")
     if c.eval_grid < 2 or c.eval_episodes < 1:
@@ -238,6 +242,48 @@ def validate(c: Config) -> None:
         raise ConfigError(f"memory_limit_gb must be > 0; got {c.memory_limit_gb}")
     if c.chunk_steps % c.train_freq:
         raise ConfigError(f"chunk_steps ({c.chunk_steps}) must be a multiple of train_freq ({c.train_freq})")
+    _validate_devices(c)
+
+
+# --- devices and processes (docs/sharding.md) ---------------------------------------------------
+def multi_process(c: Config) -> bool:
+    """Whether the config asks for a jax.distributed run (any of its three keys given)."""
+    return any(x is not None for x in (c.coordinator, c.num_processes, c.process_id))
+
+
+def _validate_devices(c: Config) -> None:
+    d = str(c.devices).strip().lower()
+    if d != "all" and not (d.isdigit() and int(d) >= 1):
+        raise ConfigError(f"devices must be 'all' or a positive integer (devices per process); got {c.devices!r}")
+    if not multi_process(c):
+        return
+    if c.num_processes is None or c.num_processes < 1:
+        raise ConfigError(f"num_processes must be a positive integer with coordinator/process_id; got {c.num_processes!r}")
+    if c.process_id is None or not 0 <= c.process_id < c.num_processes:
+        raise ConfigError(f"process_id must lie in 0..num_processes-1 = 0..{c.num_processes - 1}; got {c.process_id!r}")
+    if c.num_processes > 1:
+        host, _, port = str(c.coordinator or "").rpartition(":")
+        if not host or not port.isdigit():
+            raise ConfigError(f"coordinator must be HOST:PORT of process 0 (e.g. 10.0.0.1:12345); got {c.coordinator!r}")
+        if not c.out and not c.resume:
+            raise ConfigError("a multi-process run needs out=FOLDER, the same folder (on a shared file system) for every process")
+
+
+def check_device_count(c: Config) -> None:
+    """devices=N must not exceed this process's devices. Asks JAX for the count (initialising its
+    backend), so only for a single-process config: a multi-process one is checked once
+    jax.distributed is up (expectjax.sharding.make_mesh)."""
+    import os
+
+    d = str(c.devices).strip().lower()
+    if d == "all" or multi_process(c) or os.environ.get("JAX_COORDINATOR_ADDRESS"):
+        return
+    import jax
+
+    n = jax.local_device_count()
+    if int(d) > n:
+        raise ConfigError(f"devices={d} but there are {n} local device(s) ({jax.local_devices()[0].platform}); "
+                          f"use devices=all or 1..{n}")
 
 
 DEFAULT_ALPHA = 0.3

@@ -293,9 +293,10 @@ class Session:
                 log.flush()
                 rets = np.asarray(m["return"], np.float64)
                 last_return = np.where(np.isfinite(rets), rets, last_return)
-                if c.eval_every and step % c.eval_every == 0 and self.it < total_iters:
+                prev = step - n * c.train_freq
+                if c.eval_every and step // c.eval_every > prev // c.eval_every and self.it < total_iters:
                     self.evaluate_now(step)
-                if c.ckpt_every and step % c.ckpt_every == 0 and self.it < total_iters:
+                if c.ckpt_every and step // c.ckpt_every > prev // c.ckpt_every and self.it < total_iters:
                     self.save_checkpoint()
                 if kill_after and n_chunks >= kill_after:
                     os.kill(os.getpid(), 9)
