@@ -54,17 +54,28 @@ class Checkpointer:
         return sorted(self.manager.all_steps())
 
     def restore_latest(self, abstract_state: Any) -> Optional[tuple[int, Any, dict]]:
-        """The newest step that restores, as (step, state, meta); None if there is none."""
+        """The newest step that restores, as (step, state, meta); None if there is none.
+
+        ``abstract_state``: the state's structure as ``jax.ShapeDtypeStruct`` leaves; a leaf's
+        ``sharding`` (if any) is where its array is restored (sharded state: each process reads its
+        own shards). It may also be a function ``meta -> abstract state`` (the shape depends on what
+        was saved, e.g. the padded run count of a sharded run).
+        """
         ocp = self._ocp
-        leaves, treedef = jax.tree_util.tree_flatten(abstract_state)
-        target = {}
-        for i, x in enumerate(leaves):
-            if _is_key(x):
-                x = jax.eval_shape(jax.random.key_data, x)
-            if np.prod(x.shape):
-                target[f"{i:05d}"] = jax.ShapeDtypeStruct(x.shape, x.dtype)
         for step in reversed(self.steps()):
             try:
+                if callable(abstract_state):
+                    meta = self.manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+                    leaves, treedef = jax.tree_util.tree_flatten(abstract_state(dict(meta)))
+                else:
+                    leaves, treedef = jax.tree_util.tree_flatten(abstract_state)
+                target = {}
+                for i, x in enumerate(leaves):
+                    sh = getattr(x, "sharding", None)
+                    if _is_key(x):
+                        x = jax.eval_shape(jax.random.key_data, x)
+                    if np.prod(x.shape):
+                        target[f"{i:05d}"] = jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sh)
                 out = self.manager.restore(
                     step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target), meta=ocp.args.JsonRestore())
                 )
@@ -72,7 +83,9 @@ class Checkpointer:
                 restored = []
                 for i, x in enumerate(leaves):
                     if not np.prod(x.shape):
-                        restored.append(jnp.zeros(x.shape, x.dtype))
+                        sh = getattr(x, "sharding", None)
+                        zeros = lambda x=x: jnp.zeros(x.shape, x.dtype)  # noqa: E731
+                        restored.append(zeros() if sh is None else jax.jit(zeros, out_shardings=sh)())
                         continue
                     a = jnp.asarray(arrays[f"{i:05d}"])
                     if _is_key(x):

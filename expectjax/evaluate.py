@@ -258,11 +258,14 @@ class NominalResult:
 
 
 def run_slots(ev: Evaluator, params, head, omegas, key, *, episodes: int, chunk_size: Optional[int] = None,
-              memory_bytes: Optional[int] = None, progress: bool = False, desc: str = "eval"):
+              memory_bytes: Optional[int] = None, progress: bool = False, desc: str = "eval", mesh=None):
     """Per-episode returns ``([R,] K, E)`` with one compiled chunk program called per chunk.
 
     Same numbers as the pure ``ev.returns`` / ``ev.returns_runs`` (the same slot layout), plus
     a tqdm bar over chunks. ``head`` of shape ``(R,)`` means R stacked policies; a scalar, one.
+    ``mesh`` (``expectjax.sharding.make_mesh``): each chunk's slots split over its devices, the
+    policies replicated; ``chunk_size`` (all devices together) is then rounded up to a multiple of
+    the device count and its default is per device. Slots are independent: the same returns.
     """
     from tqdm.auto import tqdm
 
@@ -270,13 +273,21 @@ def run_slots(ev: Evaluator, params, head, omegas, key, *, episodes: int, chunk_
     batched = head.ndim == 1
     omegas = jnp.asarray(omegas, jnp.float32)
     n_slots = omegas.shape[0] * episodes
+    n_dev = 1 if mesh is None else mesh.size  # --- sharded slots (docs/sharding.md)
     if chunk_size is None:
-        chunk_size = default_chunk_size(ev.env, n_slots, head.shape[0] if batched else 1, memory_bytes)
+        chunk_size = n_dev * default_chunk_size(ev.env, -(-n_slots // n_dev), head.shape[0] if batched else 1, memory_bytes)
+    chunk_size = -(-int(chunk_size) // n_dev) * n_dev
     om, ks, n = slot_layout(omegas, episodes, key, int(chunk_size))
-    fn = ev.jit_rollout_runs if batched else ev.jit_rollout
+    if mesh is None:
+        fn = ev.jit_rollout_runs if batched else ev.jit_rollout
+    else:
+        from expectjax import sharding
+
+        fn = sharding.sharded_rollout(ev, mesh, batched)
     outs = []
     for i in tqdm(range(om.shape[0]), desc=desc, unit="chunk", disable=not progress, dynamic_ncols=True):
-        outs.append(np.asarray(fn(params, head, om[i], ks[i])))
+        r = fn(params, head, om[i], ks[i])
+        outs.append(np.asarray(r if mesh is None else sharding.to_host(r)))
     out = np.concatenate(outs, axis=-1)[..., :n]
     return out.reshape(out.shape[:-1] + (omegas.shape[0], episodes)), int(chunk_size)
 
@@ -439,12 +450,13 @@ def _num(x) -> Optional[float]:
 
 def evaluate_run_folder(folder, grid: int = 10, episodes: int = 30, *, seed: int = 0, chunk: Optional[int] = None,
                         episode_length: Optional[int] = None, memory_mb: Optional[int] = None,
-                        nominal_only: bool = False, progress: bool = True, write: bool = True) -> dict:
+                        nominal_only: bool = False, progress: bool = True, write: bool = True, mesh=None) -> dict:
     """Evaluates every run of a finished training folder and (``write``) writes eval.json and
     eval.csv into it (atomically). Returns the eval.json dict.
 
     The grid and the reference omega are evaluated together: one compiled program, all runs
     vmapped. A base env with no uncertainty set (D = 0) gets the nominal evaluation only.
+    ``mesh``: the slots split over its devices (:func:`run_slots`).
     """
     validate_args(EvalArgs(run=str(folder), grid=grid, episodes=episodes, chunk=chunk, seed=seed,
                            episode_length=episode_length, memory_mb=memory_mb))
@@ -463,7 +475,7 @@ def evaluate_run_folder(folder, grid: int = 10, episodes: int = 30, *, seed: int
     ev = make_evaluator(env, policy_fn(loaded.trainer), episode_length)
     returns, chunk_used = run_slots(ev, loaded.actor, loaded.head, omegas, jax.random.key(seed), episodes=episodes,
                                     chunk_size=chunk, memory_bytes=None if memory_mb is None else memory_mb << 20,
-                                    progress=progress,
+                                    progress=progress, mesh=mesh,
                                     desc=f"eval {loaded.config.env}")
     grid_ret, nom_ret = returns[:, :-1], returns[:, -1]  # (R, K, E), (R, E)
     s = summarize(grid_ret) if not nominal_only else None

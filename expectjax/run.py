@@ -191,6 +191,7 @@ class Session:
         import jax
         import jax.numpy as jnp
 
+        from expectjax import sharding
         from expectjax.train import make_train
 
         self.c, self.out = c, out
@@ -200,12 +201,35 @@ class Session:
         keys = jnp.stack([jax.random.key(s.seed) for s in self.specs])
         alphas = jnp.asarray([0.5 if s.alpha is None else s.alpha for s in self.specs], jnp.float32)
         init = jax.vmap(self.trainer.init)
-        self.memory_plan = plan_memory(c, jax.eval_shape(init, keys, alphas), len(self.specs))
+        # --- sharding (docs/sharding.md): the runs, padded to a multiple of the devices by repeating
+        # the last one, are split over a mesh; rows >= len(specs) are padding and never reported
+        self.mesh = sharding.make_mesh(c.devices)
+        self.pad = sharding.pad_index(len(self.specs), self.mesh.size)  # row -> real run
+        self.is_main = jax.process_index() == 0  # only process 0 writes files
+        per_dev = len(self.pad) // self.mesh.size  # the memory plan is per device
+        self.memory_plan = plan_memory(c, jax.eval_shape(init, keys[self.pad[:per_dev]], alphas[self.pad[:per_dev]]), per_dev)
+        self.memory_plan.update(devices=self.mesh.size, runs_padded=len(self.pad), runs_per_device=per_dev)
         self._abstract = (init, keys, alphas)
-        self._chunk = jax.jit(jax.vmap(self.trainer.chunk, in_axes=(0, None, None)), donate_argnums=0)
-        self.state = jax.jit(init)(keys, alphas)
+        self._chunk = sharding.sharded_chunk(self.trainer, self.mesh)
+        self.state = sharding.sharded_init(self.trainer, self.mesh)(
+            np.asarray(jax.random.key_data(keys))[self.pad], np.asarray(alphas)[self.pad])
+        # --- end sharding
         self.it = 0
         self.ckpt = None
+
+    def abstract_state(self, rows: int, replicated: bool = False):
+        """The state of ``rows`` runs (real ones, then the last repeated) as ShapeDtypeStructs
+        carrying the mesh sharding (split over runs, or ``replicated``): the restore target."""
+        import jax
+        from jax.sharding import NamedSharding, PartitionSpec
+
+        from expectjax import sharding
+
+        init, keys, alphas = self._abstract
+        idx = np.minimum(np.arange(rows), len(self.specs) - 1)
+        sh = NamedSharding(self.mesh, PartitionSpec()) if replicated else sharding.row_sharding(self.mesh)
+        return jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sh),
+                                      jax.eval_shape(init, keys[idx], alphas[idx]))
 
     # ------------------------------------------------------------------ checkpoints
     def open_checkpoints(self):
@@ -219,20 +243,30 @@ class Session:
         step = self.it * self.c.train_freq
         ck = self.open_checkpoints()
         if step not in ck.steps():  # e.g. resuming a finished run: its final state is saved already
-            ck.save(step, self.state, {"it": self.it})
+            ck.save(step, self.state, {"it": self.it, "runs_padded": len(self.pad)})
 
     def restore(self) -> int:
         """Loads the newest good checkpoint; returns its step (0 and a fresh start if none)."""
         import jax
 
-        init, keys, alphas = self._abstract
-        got = self.open_checkpoints().restore_latest(jax.eval_shape(init, keys, alphas))
+        from expectjax import sharding
+
+        # a checkpoint holds the padded state; one saved on another device count (another padding;
+        # none before sharding existed) is read whole and re-padded for this mesh
+        saved_rows = lambda meta: int(meta.get("runs_padded", len(self.specs)))  # noqa: E731
+        got = self.open_checkpoints().restore_latest(
+            lambda meta: self.abstract_state(saved_rows(meta), replicated=saved_rows(meta) != len(self.pad)))
         if got is None:
             return 0
         step, state, meta = got
+        if saved_rows(meta) != len(self.pad):
+            idx = self.pad
+            state = jax.jit(lambda t: jax.tree_util.tree_map(lambda x: x[idx], t),
+                            out_shardings=sharding.row_sharding(self.mesh))(state)
         self.state, self.it = state, int(meta["it"])
-        _truncate_jsonl(self.out / "metrics.jsonl", step)
-        _truncate_jsonl(self.out / "evals.jsonl", step)
+        if self.is_main:
+            _truncate_jsonl(self.out / "metrics.jsonl", step)
+            _truncate_jsonl(self.out / "evals.jsonl", step)
         return step
 
     # ------------------------------------------------------------------ the loop
@@ -246,14 +280,16 @@ class Session:
             raise NonFiniteError(f"non-finite loss or parameters in {names} at step {step}; stopped; {where}")
 
     def train(self, progress: bool = True) -> dict:
-        import jax
         from tqdm.auto import tqdm
+
+        from expectjax import sharding
 
         c, out, specs = self.c, self.out, self.specs
         total_iters = self.trainer.iters_total
         chunk_iters = c.chunk_steps // c.train_freq
         writer = None
-        if c.tensorboard:
+        progress = progress and self.is_main  # sharding: only process 0 reports and writes
+        if c.tensorboard and self.is_main:
             from tensorboardX import SummaryWriter
 
             writer = SummaryWriter(str(out / "tb"))
@@ -264,11 +300,12 @@ class Session:
         bar = tqdm(total=total_iters * c.train_freq, initial=self.it * c.train_freq, unit="step", disable=not progress,
                    desc=f"{c.env} {c.algo}", dynamic_ncols=True)
         n_chunks = 0
-        with open(out / "metrics.jsonl", "a") as log:
+        with open(out / "metrics.jsonl" if self.is_main else os.devnull, "a") as log:
             while self.it < total_iters:
                 n = min(chunk_iters, total_iters - self.it)
                 self.state, m = self._chunk(self.state, self.it, n)
-                m = jax.device_get(m)  # the one host sync per chunk
+                m = sharding.to_host(m)  # the one host sync per chunk (all processes' runs: process_allgather)
+                m = {k: np.asarray(v)[:len(specs)] for k, v in m.items()}  # sharding: padding rows dropped
                 step = (self.it + n) * c.train_freq
                 self.check_finite(m, step)
                 self.it += n
@@ -333,13 +370,22 @@ class Session:
         c = self.c
         if not hasattr(self, "_evaluator"):
             self._evaluator = evaluate.make_evaluator(self.env, evaluate.policy_fn(self.trainer))
-        heads = jax.vmap(self.trainer.policy_head)(self.state)
+        from expectjax import sharding
+
+        # sharding: the real runs' policies on the host (every process takes part in the gather),
+        # evaluated by process 0 with its slots split over its own devices
+        actor, heads = sharding.to_host((self.state.actor, jax.vmap(self.trainer.policy_head)(self.state)))
+        if not self.is_main:
+            return
+        actor, heads = jax.tree_util.tree_map(lambda x: np.asarray(x)[:len(self.specs)], (actor, heads))
+        if not hasattr(self, "_eval_mesh"):
+            self._eval_mesh = sharding.make_mesh(c.devices, local=True)
         ref = np.asarray(self.env.uset.reference, np.float32).reshape(1, -1)
         D = ref.shape[1]
         points = np.asarray(self.env.uset.grid(c.eval_grid), np.float32).reshape(-1, D) if D else ref[:0]
         # the grid and the reference in one program (one compile), as evaluate_run_folder does
-        returns, _ = evaluate.run_slots(self._evaluator, self.state.actor, heads, np.concatenate([points, ref]),
-                                        jax.random.key(0), episodes=c.eval_episodes)
+        returns, _ = evaluate.run_slots(self._evaluator, actor, heads, np.concatenate([points, ref]),
+                                        jax.random.key(0), episodes=c.eval_episodes, mesh=self._eval_mesh)
         nominal = returns[:, -1].mean(-1)
         grid = evaluate.summarize(returns[:, :-1]) if D else None
         with open(self.out / "evals.jsonl", "a") as f:
@@ -354,8 +400,13 @@ class Session:
         import jax
         from flax import serialization
 
+        from expectjax import sharding
+
+        # sharding: gathered on every process (a collective), written by process 0, real runs only
+        st = sharding.to_host((self.state.actor, self.state.critic, jax.vmap(self.trainer.policy_head)(self.state)))
+        if not self.is_main:
+            return
         (self.out / "params").mkdir(exist_ok=True)
-        st = jax.device_get((self.state.actor, self.state.critic, jax.vmap(self.trainer.policy_head)(self.state)))
         for s in self.specs:
             actor, critic, head = jax.tree_util.tree_map(lambda x: np.asarray(x[s.index]), st)
             blob = serialization.to_bytes({"actor": actor, "critic": critic, "head": head})
@@ -386,7 +437,8 @@ def _resume_config(argv: list[str]) -> tuple[Config, Path]:
             folder = a.split("=", 1)[1]
         else:
             rest.append(a)
-    allowed = {"progress", "tensorboard"}
+    placement = {"devices", "coordinator", "num_processes", "process_id"}  # sharding: where it runs, not what
+    allowed = {"progress", "tensorboard"} | placement
     bad = [a for a in rest if a.split("=", 1)[0] not in allowed]
     if bad:
         raise ConfigError(f"resume= takes the run's saved config; only {sorted(allowed)} may be given with it, got {bad}")
@@ -394,8 +446,13 @@ def _resume_config(argv: list[str]) -> tuple[Config, Path]:
     if not folder or not (p / "config.json").is_file():
         raise ConfigError(f"resume={folder!r}: not a run folder (no config.json in it)")
     d = json.loads((p / "config.json").read_text())
+    for k in placement:  # sharding: the saved placement is process 0's; a resume gives its own
+        d[k] = "all" if k == "devices" else None
     for a in rest:
         k, v = a.split("=", 1)
+        if k in placement:
+            d[k] = v if k in ("devices", "coordinator") else (None if v.lower() in ("null", "none", "") else int(v))
+            continue
         d[k] = v.lower() in ("1", "true", "yes")
     d["resume"] = str(p)
     return config_lib.from_dict(d), p
@@ -411,17 +468,29 @@ def main(argv: Sequence[str] | None = None) -> int:
             c, out = _resume_config(argv)
         else:
             c = config_lib.parse(argv)
-            out = prepare_out(c)
+            out = None
+        # --- sharding (docs/sharding.md): jax.distributed first (before any backend starts);
+        # only process 0 checks, clears and writes the output folder
+        from expectjax import sharding
+
+        sharding.initialize_distributed(c.coordinator, c.num_processes, c.process_id)
+        import jax
+
+        is_main = jax.process_index() == 0
+        if out is None:
+            out = prepare_out(c) if is_main else Path(c.out)
     except ConfigError as e:
         print(f"expectjax.run: error: {e}", file=sys.stderr)
         return 2
-    if not c.resume:
+    if not c.resume and is_main:
         clear_run_folder(out)  # overwrite=true: start fresh files
-    created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
+    created = is_main and not out.exists()
+    if is_main:
+        out.mkdir(parents=True, exist_ok=True)
+    # --- end sharding
     try:
         session = Session(c, out)
-    except MemoryPlanError as e:
+    except ConfigError as e:  # MemoryPlanError, or devices= beyond this process's devices
         if created:
             shutil.rmtree(out, ignore_errors=True)
         print(f"expectjax.run: error: {e}", file=sys.stderr)
@@ -433,7 +502,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if c.resume:
         step = session.restore()
         print(f"expectjax: resuming {out} from step {step}", file=sys.stderr)
-    else:
+    elif is_main:
         write_json_atomic(out / "config.json", dataclasses.asdict(c))
         write_json_atomic(out / "runs.json", [dataclasses.asdict(s) | {"name": s.name} for s in session.specs])
     print(f"expectjax: {len(session.specs)} run(s) of {c.algo} on {c.env}{' with DR' if c.dr else ''} -> {out}", file=sys.stderr)
@@ -445,11 +514,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 3
     session.save_params()
     session.close()
+    if not is_main:  # sharding: process 0 writes the summary and evaluates
+        return 0
     write_json_atomic(out / "summary.json", summary)
     if c.eval:
         from expectjax.evaluate import evaluate_run_folder
 
-        evaluate_run_folder(out, grid=c.eval_grid, episodes=c.eval_episodes, progress=c.progress)
+        evaluate_run_folder(out, grid=c.eval_grid, episodes=c.eval_episodes, progress=c.progress,
+                            mesh=sharding.make_mesh(c.devices, local=True))
         summary["eval"] = str(out / "eval.json")
     print(json.dumps({k: v for k, v in summary.items() if k != "memory_plan"}, indent=2))
     return 0
