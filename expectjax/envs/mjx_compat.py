@@ -27,8 +27,9 @@ HumanoidStandup observes them (and its impact cost sums ``cfrc_ext**2``).
 **Not reproduced: RK4 orientations.** MuJoCo 4.0 made RK4 fourth-order for free and ball
 joint orientations (Runge-Kutta-Munthe-Kaas correction); MJX 3.17 and MuJoCo C up to 3.x
 (the engines the benchmark was defined and run on) use the classical combination. We keep
-MJX's; against Gymnasium on MuJoCo >= 4.0, Ant and HumanoidStandup orientations drift by
-~1e-6 per physics step, which contacts then amplify (see docs/envs.md).
+MJX's; against Gymnasium on MuJoCo >= 4.0, Ant's and HumanoidStandup's orientations
+differ slightly (4e-7 per 0.01 s step for a free body at 4 rad/s, more in the RK4 stages),
+which contact onsets amplify: Ant's one-step observation can differ by 0.2 (docs/envs.md).
 """
 
 from __future__ import annotations

@@ -9,17 +9,20 @@ __all__ = ["ENV_NAMES", "SET_NAMES", "SOLVER_DEFAULTS", "make"]
 
 ENV_NAMES: tuple[str, ...] = BASE_ENV_NAMES
 
-# Constraint-solver settings per env (Newton). The XMLs ask for 100 iterations (50 and PGS
-# for HumanoidStandup) and 50 line-search iterations; MJX pays for the worst slot of a
-# vmapped batch, so fewer is much faster. These values were chosen from the parity probe
-# (experiments/env_solver_probe.py, table in docs/envs.md): the fewest iterations whose
-# deviation from Gymnasium at the XML settings stays small over 20 random-action steps.
+# Constraint-solver settings per env (Newton). The XMLs ask for 100 iterations (PGS 50 for
+# HumanoidStandup) and 50 line-search iterations; under vmap MJX pays for the worst slot of
+# a batch and for every line-search iteration. Chosen with experiments/env_solver_probe.py
+# (table in docs/envs.md): below Ant 8 / HalfCheetah 4 / Hopper 2 / Walker 4 /
+# HumanoidStandup 8 iterations the Newton loop is cut before convergence; at or above,
+# trajectories were bit-identical to the XML's settings. Defaults: twice that threshold;
+# ls_iterations 8, twice the smallest value that was exact for Ant, HalfCheetah, Hopper and
+# HumanoidStandup (Walker: within 1e-4 of ls=50 over 50 steps, 7e-4 from Gymnasium).
 SOLVER_DEFAULTS: dict[str, dict[str, int]] = {
-    "ant": dict(solver_iterations=100, ls_iterations=50),
-    "halfcheetah": dict(solver_iterations=100, ls_iterations=50),
-    "hopper": dict(solver_iterations=100, ls_iterations=50),
-    "walker2d": dict(solver_iterations=100, ls_iterations=50),
-    "humanoidstandup": dict(solver_iterations=50, ls_iterations=50),
+    "ant": dict(solver_iterations=16, ls_iterations=8),
+    "halfcheetah": dict(solver_iterations=8, ls_iterations=8),
+    "hopper": dict(solver_iterations=4, ls_iterations=8),
+    "walker2d": dict(solver_iterations=8, ls_iterations=8),
+    "humanoidstandup": dict(solver_iterations=16, ls_iterations=8),
 }
 
 _OVERRIDES = ("solver_iterations", "ls_iterations", "solver", "episode_length")

@@ -179,6 +179,27 @@ class UncertaintySet:
                 updates[GEOM_FRICTION] = fr.at[rows, 0].set(value.astype(fr.dtype))
         return sys.replace(**updates)
 
+    @property
+    def fields(self) -> tuple[str, ...]:
+        """The model fields ``apply`` writes, e.g. ``("geom_friction", "body_mass")``."""
+        return tuple(dict.fromkeys(p.field for p in self.params))
+
+    def batch_axes(self, sys: Any) -> Any:
+        """A pytree like ``sys``: 0 at the fields ``apply`` writes, None elsewhere.
+
+        Use it as ``out_axes`` of ``jax.vmap(apply, in_axes=(None, 0))`` (or as the
+        ``in_axes`` of a function vmapped over such models): vmap then batches only those
+        leaves and refuses (raises) if any other leaf came out batched.
+        """
+        axes = jax.tree_util.tree_map(lambda _: None, sys)
+        return axes.replace(**{f: 0 for f in self.fields})
+
+    def apply_batch(self, sys: Any, omegas: jax.Array) -> tuple[Any, Any]:
+        """``(models, axes)`` for ``omegas (n, D)``: only the written leaves get a batch axis."""
+        axes = self.batch_axes(sys)
+        models = jax.vmap(self.apply, in_axes=(None, 0), out_axes=axes)(sys, omegas)
+        return models, axes
+
     def describe(self) -> str:
         """One line per parameter: name, field[index], range, reference."""
         lines = [f"{self.name} (env {self.env}, D={self.dim})"]
