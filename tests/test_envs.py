@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs_fixtures import GYM_IDS, UNDER_TEST, compiled, compiled_env, make_gym  # noqa: F401
+from envs_fixtures import GYM_IDS, UNDER_TEST, compiled, make_gym
 from expectjax import envs
 from expectjax.envs.locomotion import load_mj_model
 
