@@ -119,18 +119,25 @@ def _normalise(arg: str) -> str:
     return arg
 
 
+def check_dotlist(args, fields, error=ConfigError, example="env=hopper3 alpha=0.3") -> list[str]:
+    """The non-blank ``key=value`` strings of ``args``; raises ``error`` naming a malformed one or
+    an unknown key (shared by the training and the evaluation command lines)."""
+    args = [a for a in args if a.strip()]
+    for a in args:
+        if "=" not in a or a.startswith("="):
+            raise error(f"malformed override {a!r}: write key=value, e.g. {example}")
+        key = a.split("=", 1)[0]
+        if key not in fields:
+            raise error(f"unknown key {key!r}; accepted keys: {', '.join(fields)}")
+    return args
+
+
 def parse(args: list[str] | tuple[str, ...] = ()) -> Config:
     """Builds a validated Config from ``key=value`` strings (preset first, then the rest)."""
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
-    args = [a for a in args if a.strip()]
-    for a in args:
-        if "=" not in a or a.startswith("="):
-            raise ConfigError(f"malformed override {a!r}: write key=value, e.g. env=hopper3 alpha=0.3")
-        key = a.split("=", 1)[0]
-        if key not in FIELDS:
-            raise ConfigError(f"unknown key {key!r}; accepted keys: {', '.join(FIELDS)}")
+    args = check_dotlist(args, FIELDS, ConfigError, "env=hopper3 alpha=0.3")
     preset = "paper"
     for a in args:
         if a.startswith("preset="):

@@ -46,6 +46,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from expectjax.train import tree_where
+
 __all__ = [
     "Evaluator",
     "GridResult",
@@ -85,14 +87,6 @@ def policy_fn(trainer) -> Callable:
 def episode_keys(key: jax.Array, episodes: int) -> jax.Array:
     """The reset key of each episode index, shared by every grid point (common random numbers)."""
     return jax.random.split(key, episodes)
-
-
-def _tree_where(cond, a, b):
-    def pick(x, y):
-        c = cond.reshape(cond.shape + (1,) * (x.ndim - cond.ndim))
-        return jnp.where(c, x, y)
-
-    return jax.tree_util.tree_map(pick, a, b)
 
 
 def slot_layout(omegas: jax.Array, episodes: int, key: jax.Array, chunk_size: int):
@@ -167,7 +161,7 @@ def make_evaluator(env, act_fn: Callable, episode_length: Optional[int] = None) 
             t, state, ret, alive = carry
             nxt = jax.vmap(env.step)(state, act_slots(params, state.obs, head))
             ret = ret + jnp.where(alive, nxt.reward, 0.0)  # where, not *: a NaN reward must not leak
-            state = _tree_where(alive, nxt, state)
+            state = tree_where(alive, nxt, state)
             alive = alive & (nxt.done == 0)
             return t + 1, state, ret, alive
 
@@ -350,13 +344,9 @@ def parse_args(argv: Sequence[str]) -> EvalArgs:
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
-    argv = [a for a in argv if a.strip()]
-    for a in argv:
-        if "=" not in a or a.startswith("="):
-            raise EvalError(f"malformed argument {a!r}: write key=value, e.g. run=runs/hopper1-td3 grid=10")
-        k = a.split("=", 1)[0]
-        if k not in EVAL_FIELDS:
-            raise EvalError(f"unknown key {k!r}; accepted keys: {', '.join(EVAL_FIELDS)}")
+    from expectjax.config import check_dotlist
+
+    argv = check_dotlist(argv, EVAL_FIELDS, EvalError, "run=runs/hopper1-td3 grid=10")
     try:
         cfg = OmegaConf.merge(OmegaConf.structured(EvalArgs), OmegaConf.from_dotlist(argv))
     except OmegaConfBaseException as e:

@@ -28,7 +28,7 @@ from expectjax import bandit as bandit_lib
 from expectjax import losses, networks, replay
 from expectjax.config import Config
 
-__all__ = ["TrainState", "Trainer", "make_train", "n_critics", "critic_kind"]
+__all__ = ["TrainState", "Trainer", "make_train", "n_critics", "critic_kind", "tree_where"]
 
 
 def n_critics(algo: str) -> int:
@@ -99,7 +99,7 @@ class Trainer:
         return -(-self.config.steps // self.config.train_freq)
 
 
-def _tree_where(cond, a, b):
+def tree_where(cond, a, b):
     """Per env slot: a where cond else b (cond has the slot axis only)."""
 
     def pick(x, y):
@@ -270,7 +270,7 @@ def make_train(config: Config, env) -> Trainer:
             b = bandit_lib.update_many(b, ts.head, ts.head_prob, ep_return, done & ~random_phase, c.eta)
         new_heads, new_p = draw_heads(b, k_head, N)
         ts = ts.replace(
-            env_state=_tree_where(done, reset_slots(k_reset, N), nxt),
+            env_state=tree_where(done, reset_slots(k_reset, N), nxt),
             ep_return=jnp.where(done, 0.0, ep_return),
             ep_length=jnp.where(done, 0, ts.ep_length + 1),
             head=jnp.where(done, new_heads, ts.head),
