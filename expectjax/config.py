@@ -47,6 +47,9 @@ class Config:
     train_freq: int = 100  # transitions collected per iteration (over all env slots of a run)
     gradient_steps: int = 100  # gradient steps per iteration (update-to-data ratio 1 by default)
     hidden: List[int] = field(default_factory=lambda: [400, 300])
+    # --- update program (speed only: the same arithmetic, see experiments/BENCHMARKS.md) -------
+    update_unroll: int = 1  # unroll factor of the scan over delay cycles (and the cycle's own critic steps when > 1)
+    fused_adam: bool = False  # one Adam pass over each network's parameters flattened into one vector (optax.flatten)
     # --- AutoExpectRL --------------------------------------------------------------------
     arms: List[float] = field(default_factory=lambda: [0.2, 0.3, 0.4, 0.5])  # alpha of each head
     eta: float = 0.2  # bandit step size
@@ -208,7 +211,8 @@ def validate(c: Config) -> None:
             raise ConfigError(f"alpha/arms values must lie in the open interval (0, 1); got {a!r}")
     if c.seeds < 1:
         raise ConfigError(f"seeds must be >= 1; got {c.seeds}")
-    positive = ("steps", "num_envs", "batch_size", "buffer_size", "policy_delay", "train_freq", "gradient_steps", "chunk_steps")
+    positive = ("steps", "num_envs", "batch_size", "buffer_size", "policy_delay", "train_freq", "gradient_steps", "chunk_steps",
+                "update_unroll")
     for k in positive:
         if getattr(c, k) < 1:
             raise ConfigError(f"{k} must be >= 1; got {getattr(c, k)}")

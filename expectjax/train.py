@@ -125,6 +125,8 @@ def make_train(config: Config, env) -> Trainer:
     critic = networks.Critic(tuple(c.hidden), H)
     actor_tx = optax.adam(c.actor_lr)
     critic_tx = optax.adam(c.critic_lr)
+    if c.fused_adam:  # elementwise Adam on one concatenated vector: the same numbers, fewer kernels
+        actor_tx, critic_tx = optax.flatten(actor_tx), optax.flatten(critic_tx)
     ctrl = jnp.asarray(env.sys.actuator_ctrlrange, jnp.float32)
     lo, hi = ctrl[:, 0], ctrl[:, 1]
     uset = env.uset
@@ -244,13 +246,14 @@ def make_train(config: Config, env) -> Trainer:
             ts, (loss, q) = critic_step(ts, batch, k[1])
             return ts, (batch, loss, q)
 
-        ts, (batches, closs, q) = jax.lax.scan(one, ts, keys)
+        ts, (batches, closs, q) = jax.lax.scan(one, ts, keys, unroll=c.policy_delay if c.update_unroll > 1 else 1)
         last = jax.tree_util.tree_map(lambda x: x[-1], batches)
         ts, aloss = actor_step(ts, last)
         return ts, (jnp.mean(closs), aloss, jnp.mean(q))
 
     def learn(ts: TrainState, key):
-        ts, (closs, aloss, q) = jax.lax.scan(update_group, ts, jax.random.split(key, n_groups))
+        ts, (closs, aloss, q) = jax.lax.scan(update_group, ts, jax.random.split(key, n_groups),
+                                             unroll=max(1, min(c.update_unroll, n_groups)))
         return ts, (jnp.mean(closs), jnp.mean(aloss), jnp.mean(q))
 
     # ---------------------------------------------------------------- collection

@@ -34,7 +34,7 @@ def _peak_bytes():
     return stats.get("peak_bytes_in_use")
 
 
-def bench_train(env_name: str, runs: int, num_envs: int, iters: int, hidden, extra: dict) -> dict:
+def _train_programs(env_name: str, runs: int, num_envs: int, iters: int, hidden, extra: dict):
     import jax
     import jax.numpy as jnp
 
@@ -50,9 +50,31 @@ def bench_train(env_name: str, runs: int, num_envs: int, iters: int, hidden, ext
     tr = make_train(c, env)
     keys = jnp.stack([jax.random.key(s) for s in range(runs)])
     alphas = jnp.full((runs,), 0.3, jnp.float32)
-    state = jax.jit(jax.vmap(tr.init))(keys, alphas)
+    init = jax.jit(jax.vmap(tr.init))
     chunk = jax.jit(jax.vmap(tr.chunk, in_axes=(0, None, None)), donate_argnums=0)
+    return c, init, chunk, keys, alphas
+
+
+def compile_train(env_name: str, runs: int, num_envs: int, iters: int, hidden, extra: dict) -> dict:
+    """Compiles (ahead of time, nothing run) the programs that :func:`bench_train` calls, so
+    that a persistent compilation cache (JAX_COMPILATION_CACHE_DIR) holds them."""
+    import jax
+
     t0 = time.perf_counter()
+    c, init, chunk, keys, alphas = _train_programs(env_name, runs, num_envs, iters, hidden, extra)
+    init.lower(keys, alphas).compile()
+    chunk.lower(jax.eval_shape(init, keys, alphas), 0, 1).compile()
+    return {"kind": "compile", "env": env_name, "runs": runs, "num_envs": num_envs, "compile_s": round(time.perf_counter() - t0, 2),
+            **{f"cfg_{k}": v for k, v in extra.items()}}
+
+
+def bench_train(env_name: str, runs: int, num_envs: int, iters: int, hidden, extra: dict) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    c, init, chunk, keys, alphas = _train_programs(env_name, runs, num_envs, iters, hidden, extra)
+    t0 = time.perf_counter()
+    state = init(keys, alphas)
     state, m = chunk(state, 0, 1)
     jax.block_until_ready(state)
     compile_s = time.perf_counter() - t0
@@ -71,7 +93,8 @@ def bench_train(env_name: str, runs: int, num_envs: int, iters: int, hidden, ext
     }
 
 
-def bench_eval(env_name: str, points: int, episodes: int, hidden, chunk: int | None, params_path: str | None = None) -> dict:
+def bench_eval(env_name: str, points: int, episodes: int, hidden, chunk: int | None, params_path: str | None = None,
+               repeats: int = 1) -> dict:
     import jax
     import jax.numpy as jnp
 
@@ -93,19 +116,65 @@ def bench_eval(env_name: str, points: int, episodes: int, hidden, chunk: int | N
         actor = jax.tree_util.tree_map(jnp.asarray, blob["actor"])
     else:
         actor = st.actor
-    t0 = time.perf_counter()
-    res = evaluate.evaluate_grid(ev, actor, 0, points_per_dim=ppd, episodes=episodes, key=jax.random.key(1), chunk_size=chunk)
-    dt = time.perf_counter() - t0
+    times = []  # the first includes the compile of the chunk program; later ones are warm
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        res = evaluate.evaluate_grid(ev, actor, 0, points_per_dim=ppd, episodes=episodes, key=jax.random.key(1), chunk_size=chunk)
+        times.append(time.perf_counter() - t0)
+    dt = times[-1]
     steps = int(res.points.shape[0]) * episodes * env.episode_length
     return {
         "kind": "eval", "env": env_name, "points": int(res.points.shape[0]), "episodes": episodes, "time_s": round(dt, 2),
+        "times_s": [round(t, 2) for t in times], "first_includes_compile": True,
         "policy": params_path or "random init", "chunk_size": res.chunk_size,
         "env_steps_per_s_if_all_1000": steps / dt, "peak_bytes_so_far": _peak_bytes(),
         "worst": float(res.worst), "average": float(res.average),
     }
 
 
+def _parse_variant(text: str) -> dict:
+    """``update_unroll=5,fused_adam=true`` -> config overrides (typed by the Config schema)."""
+    from expectjax import config as config_lib
+
+    if text in ("", "base"):
+        return {}
+    c = config_lib.parse([kv for kv in text.split(",") if kv])
+    return {kv.split("=")[0]: getattr(c, kv.split("=")[0]) for kv in text.split(",") if kv}
+
+
+def _drop_option(argv, name: str) -> list:
+    """argv without ``name VALUE`` / ``name=VALUE``."""
+    out, skip = [], False
+    for x in argv:
+        if skip:
+            skip = False
+        elif x == name:
+            skip = True
+        elif not x.startswith(name + "="):
+            out.append(x)
+    return out
+
+
+def _precompile(argv, n_configs: int, workers: int) -> list:
+    """Compiles every configuration in ``workers`` parallel processes into the persistent cache."""
+    import subprocess
+
+    rows, procs, todo = [], [], list(range(n_configs))
+    while todo or procs:
+        while todo and len(procs) < workers:
+            i = todo.pop(0)
+            cmd = [sys.executable, __file__, *argv, "--compile-only", "--only", str(i)]
+            procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True))
+        time.sleep(0.5)
+        for pr in [p for p in procs if p.poll() is not None]:
+            procs.remove(pr)
+            out = [ln for ln in pr.stdout.read().splitlines() if ln.startswith("{")]
+            rows += [json.loads(ln) for ln in out] or [{"kind": "compile", "error": f"worker exit {pr.returncode}"}]
+    return rows
+
+
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", default="hopper3,ant3")
     p.add_argument("--runs", default="1,10,40,200")
@@ -114,14 +183,32 @@ def main(argv=None) -> int:
     p.add_argument("--hidden", default="400,300")
     p.add_argument("--solver-iterations", type=int, default=None)
     p.add_argument("--ls-iterations", type=int, default=None)
+    p.add_argument("--variant", action="append", default=[],
+                   help="extra rows with these config overrides (e.g. update_unroll=5,fused_adam=true) "
+                        "for every configuration but the naive one; repeatable")
+    p.add_argument("--variant-only-runs", default=None, help="restrict variant rows to these R (e.g. 40,200)")
+    p.add_argument("--variant-only-num-envs", default=None, help="restrict variant rows to these num_envs (e.g. 100)")
     p.add_argument("--eval", action="store_true", help="also time the 1000-point x 30-episode grid (first env)")
     p.add_argument("--eval-points", type=int, default=1000)
     p.add_argument("--eval-episodes", type=int, default=30)
     p.add_argument("--eval-chunk", type=int, default=None)
     p.add_argument("--eval-params", default=None, help="a params/run*.msgpack of a trained policy (else random init)")
+    p.add_argument("--eval-repeats", type=int, default=1, help="time the grid this many times (the first compiles)")
+    p.add_argument("--skip-train", action="store_true", help="only the evaluation (with --eval)")
+    p.add_argument("--precompile", type=int, default=0, metavar="N",
+                   help="first compile every training configuration in N parallel processes into a persistent "
+                        "compilation cache (JAX_COMPILATION_CACHE_DIR, default /tmp/expectjax-jax-cache); "
+                        "timings then run one at a time, and compile_s becomes the cache load")
+    p.add_argument("--wait-file", default=None, help="after compiling, wait until this file exists before timing")
+    p.add_argument("--compile-only", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--only", type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--quick", action="store_true", help="tiny sizes for a CPU")
     p.add_argument("--out", default="experiments/results/bench.json")
     a = p.parse_args(argv)
+    if a.precompile or a.compile_only:
+        os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", "/tmp/expectjax-jax-cache")
+        os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+        os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     import jax
 
     envs_ = a.envs.split(",")
@@ -132,18 +219,55 @@ def main(argv=None) -> int:
     if a.quick:
         envs_, runs, nes, a.iters, hidden = envs_[:1], [1, 2], [1, 10], 2, [32, 32]
         a.eval_points, a.eval_episodes = 8, 2
+    variants = [_parse_variant(v) for v in a.variant]
+    vruns = None if a.variant_only_runs is None else {int(x) for x in a.variant_only_runs.split(",")}
+    vnes = None if a.variant_only_num_envs is None else {int(x) for x in a.variant_only_num_envs.split(",")}
+    # order: the naive rows, then each (env, R, num_envs) that has variants with its variants (the
+    # before/after pairs, most wanted if a call is cut short), then the rest of the grid
+    naive = [(e, 1, 1, {}) for e in envs_]
+    grid = [(e, r, n) for e in envs_ for r in runs for n in nes if (r, n) != (1, 1)]
+    with_v = [g for g in grid if variants and (vruns is None or g[1] in vruns) and (vnes is None or g[2] in vnes)]
+    configs = naive + [(*g, v) for g in with_v for v in [{}] + variants] + [(*g, {}) for g in grid if g not in with_v]
+    if a.skip_train:
+        configs = []
+    if a.compile_only:  # a precompile worker: one configuration, nothing run
+        e, r, n, v = configs[a.only]
+        print(json.dumps(compile_train(e, r, n, a.iters, hidden, {**extra, **v})), flush=True)
+        return 0
     rows = []
-    configs = [(e, 1, 1) for e in envs_] + [(e, r, n) for e in envs_ for r in runs for n in nes if (r, n) != (1, 1)]
-    for e, r, n in configs:
+    meta = {
+        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "device": str(jax.devices()[0]),
+        "device_kind": getattr(jax.devices()[0], "device_kind", "?"), "jax": jax.__version__, "hidden": hidden, "extra": extra,
+        "argv": argv,
+    }
+
+    def save():
+        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(a.out).with_suffix(".tmp")
+        tmp.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+        os.replace(tmp, a.out)
+
+    if a.precompile and configs:
+        t0 = time.perf_counter()
+        pre = _precompile(_drop_option(argv, "--precompile"), len(configs), a.precompile)
+        meta["precompile"] = {"workers": a.precompile, "wall_s": round(time.perf_counter() - t0, 1), "rows": pre}
+        print(f"precompiled {len(configs)} configurations in {meta['precompile']['wall_s']} s", flush=True)
+        save()
+    if a.wait_file:
+        while not Path(a.wait_file).exists():
+            time.sleep(1)
+    for e, r, n, v in configs:
         try:
-            row = bench_train(e, r, n, a.iters if n > 1 else max(2, a.iters // 4), hidden, extra)
+            row = bench_train(e, r, n, a.iters if n > 1 else max(2, a.iters // 4), hidden, {**extra, **v})
         except Exception as ex:  # e.g. out of memory: record and go on
             row = {"kind": "train", "env": e, "runs": r, "num_envs": n, "error": f"{type(ex).__name__}: {str(ex)[:300]}"}
+        row["variant"] = ",".join(f"{k}={val}" for k, val in v.items()) or "base"
         rows.append(row)
         print(json.dumps(row), flush=True)
+        save()
     if a.eval:
         try:
-            row = bench_eval(envs_[0], a.eval_points, a.eval_episodes, hidden, a.eval_chunk, a.eval_params)
+            row = bench_eval(envs_[0], a.eval_points, a.eval_episodes, hidden, a.eval_chunk, a.eval_params, a.eval_repeats)
         except Exception as ex:
             row = {"kind": "eval", "env": envs_[0], "error": f"{type(ex).__name__}: {str(ex)[:300]}"}
         rows.append(row)
@@ -152,24 +276,18 @@ def main(argv=None) -> int:
     for r in rows:
         if r.get("kind") == "train" and "error" not in r and r["env"] in naive:
             r["x_naive_total"] = r["env_steps_per_s_total"] / naive[r["env"]]["env_steps_per_s_total"]
-    meta = {
-        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "device": str(jax.devices()[0]),
-        "device_kind": getattr(jax.devices()[0], "device_kind", "?"), "jax": jax.__version__, "hidden": hidden, "extra": extra,
-    }
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(a.out).with_suffix(".tmp")
-    tmp.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
-    os.replace(tmp, a.out)
+    save()
     print(f"\n{meta['device_kind']}  jax {meta['jax']}  {meta['date']}")
-    print(f"{'env':10} {'R':>4} {'nenv':>5} {'compile s':>9} {'ms/iter':>8} {'steps/s total':>14} {'per run':>9} {'x naive':>8} {'peak GB':>8}")
+    print(f"{'env':10} {'R':>4} {'nenv':>5} {'variant':>28} {'compile s':>9} {'ms/iter':>8} {'steps/s total':>14} {'per run':>9} "
+          f"{'x naive':>8} {'peak GB':>8}")
     for r in rows:
         if r.get("kind") != "train":
             continue
         if "error" in r:
-            print(f"{r['env']:10} {r['runs']:>4} {r['num_envs']:>5}  ERROR {r['error'][:80]}")
+            print(f"{r['env']:10} {r['runs']:>4} {r['num_envs']:>5} {r['variant']:>28}  ERROR {r['error'][:80]}")
             continue
         pk = r["peak_bytes_so_far"]
-        print(f"{r['env']:10} {r['runs']:>4} {r['num_envs']:>5} {r['compile_s']:>9.1f} {r['ms_per_iteration']:>8.1f} "
+        print(f"{r['env']:10} {r['runs']:>4} {r['num_envs']:>5} {r['variant']:>28} {r['compile_s']:>9.1f} {r['ms_per_iteration']:>8.1f} "
               f"{r['env_steps_per_s_total']:>14,.0f} {r['env_steps_per_s_per_run']:>9,.0f} {r.get('x_naive_total', float('nan')):>8.1f} "
               f"{(pk or 0) / 1e9:>8.2f}")
     for r in rows:

@@ -33,6 +33,10 @@ import warnings
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+if any(x.startswith("--precompile") or x == "--compile-only" for x in sys.argv):  # before jax is imported
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", "/tmp/expectjax-jax-cache")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -142,25 +146,41 @@ def deviation(name, settings, *, steps, seeds, warmup, pgs_reference=False):
     return rows
 
 
-def timing(name, it, ls, *, num_envs, scan_steps, repeats):
+def _timing_programs(name, it, ls, n, scan_steps):
     env = envs.make(name, solver_iterations=it, ls_iterations=ls)
     lo, hi = (np.asarray(x, np.float32) for x in env.sys.mj_model.actuator_ctrlrange.T)
+    keys = jax.random.split(jax.random.PRNGKey(0), n)
+    omegas = jnp.broadcast_to(jnp.asarray(env.uset.reference), (n, env.uset.dim))
+    reset = jax.jit(jax.vmap(env.reset))
+
+    @jax.jit
+    def rollout(states, key):
+        def body(s, k):
+            a = jax.random.uniform(k, (n, env.action_size), minval=lo, maxval=hi)
+            s = jax.vmap(env.step)(s, a)
+            return s, s.reward
+        s, r = jax.lax.scan(body, states, jax.random.split(key, scan_steps))
+        return s, r.sum()
+
+    return reset, rollout, keys, omegas
+
+
+def compile_timing(name, it, ls, n, scan_steps):
+    """Ahead-of-time compile of one timing configuration (into the persistent cache)."""
+    t0 = time.perf_counter()
+    reset, rollout, keys, omegas = _timing_programs(name, it, ls, n, scan_steps)
+    reset.lower(keys, omegas).compile()
+    rollout.lower(jax.eval_shape(reset, keys, omegas), jax.random.PRNGKey(1)).compile()
+    return dict(kind="compile", env=name, iterations=it, ls_iterations=ls, num_envs=n,
+                compile_s=round(time.perf_counter() - t0, 2))
+
+
+def timing(name, it, ls, *, num_envs, scan_steps, repeats):
     rows = []
     for n in num_envs:
-        keys = jax.random.split(jax.random.PRNGKey(0), n)
-        omegas = jnp.broadcast_to(jnp.asarray(env.uset.reference), (n, env.uset.dim))
+        reset, rollout, keys, omegas = _timing_programs(name, it, ls, n, scan_steps)
         t0 = time.perf_counter()
-        states = jax.block_until_ready(jax.jit(jax.vmap(env.reset))(keys, omegas))
-
-        @jax.jit
-        def rollout(states, key):
-            def body(s, k):
-                a = jax.random.uniform(k, (n, env.action_size), minval=lo, maxval=hi)
-                s = jax.vmap(env.step)(s, a)
-                return s, s.reward
-            s, r = jax.lax.scan(body, states, jax.random.split(key, scan_steps))
-            return s, r.sum()
-
+        states = jax.block_until_ready(reset(keys, omegas))
         out = jax.block_until_ready(rollout(states, jax.random.PRNGKey(1)))  # compile + warm
         compile_s = time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -170,6 +190,7 @@ def timing(name, it, ls, *, num_envs, scan_steps, repeats):
         rows.append(dict(env=name, iterations=it, ls_iterations=ls, num_envs=n,
                          scan_steps=scan_steps, seconds_per_scan=sec,
                          env_steps_per_second=n * scan_steps / sec,
+                         ms_per_env_step=1e3 * sec / scan_steps,
                          compile_and_first_seconds=compile_s,
                          finite=bool(np.isfinite(float(out[1])))))
         print(f"  {name:16s} it={it:3d} ls={ls:3d} N={n:5d}: {sec * 1e3:9.1f} ms / "
@@ -200,6 +221,13 @@ def main(argv=None):
     p.add_argument("--pgs", action="store_true",
                    help="also compare HumanoidStandup against Gymnasium's own PGS solver")
     p.add_argument("--out", default=DEFAULT_OUT)
+    p.add_argument("--precompile", type=int, default=0, metavar="N",
+                   help="compile every timing configuration first, in N parallel processes, into a persistent "
+                        "compilation cache (JAX_COMPILATION_CACHE_DIR); the timings then run one at a time")
+    p.add_argument("--wait-file", default=None, help="after compiling, wait until this file exists before timing")
+    p.add_argument("--compile-only", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--only", type=int, default=None, help=argparse.SUPPRESS)
+    argv = list(sys.argv[1:] if argv is None else argv)
     a = p.parse_args(argv)
     names = [n for n in a.envs.split(",") if n]
     for n in names:
@@ -228,17 +256,55 @@ def main(argv=None):
             if a.pgs and name == "humanoidstandup":
                 result["deviation"] += deviation(name, sorted({proposed, xml}),
                                                  pgs_reference=True, **kw)
+    def save():
+        os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
+        with open(a.out + ".tmp", "w") as f:
+            json.dump(result, f, indent=1)
+        os.replace(a.out + ".tmp", a.out)
+
     if not a.skip_timing:
-        print(f"== timing on {result['device']}")
+        jobs = []  # (env, iterations, ls_iterations): the shipped defaults and the XML's settings
         for name in names:
             xml = xml_settings(name)
             d = envs.SOLVER_DEFAULTS[name]
-            for it, ls in sorted({xml, (d["solver_iterations"], d["ls_iterations"])}):
-                result["timing"] += timing(name, it, ls, num_envs=_ints(a.num_envs),
-                                           scan_steps=a.scan_steps, repeats=a.repeats)
-    os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
-    with open(a.out, "w") as f:
-        json.dump(result, f, indent=1)
+            jobs += [(name, it, ls) for it, ls in sorted({xml, (d["solver_iterations"], d["ls_iterations"])})]
+        if a.compile_only:  # a precompile worker
+            name, it, ls, n = [(j + (n,)) for j in jobs for n in _ints(a.num_envs)][a.only]
+            print(json.dumps(compile_timing(name, it, ls, n, a.scan_steps)), flush=True)
+            return None
+        if a.precompile:
+            import subprocess
+
+            t0, todo, procs, pre = time.perf_counter(), list(range(len(jobs) * len(_ints(a.num_envs)))), [], []
+            worker_argv = [x for k, x in enumerate(argv) if x != "--precompile" and not x.startswith("--precompile=")
+                           and not (k > 0 and argv[k - 1] == "--precompile")]
+            while todo or procs:
+                while todo and len(procs) < a.precompile:
+                    cmd = [sys.executable, os.path.abspath(__file__), *worker_argv, "--compile-only", "--only", str(todo.pop(0))]
+                    procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True))
+                time.sleep(0.5)
+                for pr in [q for q in procs if q.poll() is not None]:
+                    procs.remove(pr)
+                    lines = [ln for ln in pr.stdout.read().splitlines() if ln.startswith("{")]
+                    pre += [json.loads(ln) for ln in lines] or [dict(kind="compile", error=f"worker exit {pr.returncode}")]
+            result["precompile"] = dict(workers=a.precompile, wall_s=round(time.perf_counter() - t0, 1), rows=pre)
+            print(f"precompiled {len(pre)} timing programs in {result['precompile']['wall_s']} s", flush=True)
+            save()
+        if a.wait_file:
+            while not os.path.exists(a.wait_file):
+                time.sleep(1)
+        print(f"== timing on {result['device']}")
+        for name, it, ls in jobs:
+            result["timing"] += timing(name, it, ls, num_envs=_ints(a.num_envs),
+                                       scan_steps=a.scan_steps, repeats=a.repeats)
+            save()
+        print(f"\n{'env':16s} {'iterations/ls':>13s} " + " ".join(f"{'N=' + str(n):>16s}" for n in _ints(a.num_envs))
+              + "   (ms per batched env step, env steps/s)")
+        for name, it, ls in jobs:
+            cells = [r for r in result["timing"] if (r["env"], r["iterations"], r["ls_iterations"]) == (name, it, ls)]
+            print(f"{name:16s} {f'{it}/{ls}':>13s} " + " ".join(
+                f"{r['ms_per_env_step']:7.2f} {r['env_steps_per_second']:8,.0f}" for r in cells))
+    save()
     print(f"wrote {a.out}")
     return result
 

@@ -21,6 +21,10 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+if any(x.startswith("--precompile") or x == "--compile-only" for x in sys.argv):  # before jax is imported
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", "/tmp/expectjax-jax-cache")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
 import jax
 import jax.numpy as jnp
@@ -55,7 +59,7 @@ class BraxAdapter:
         return s.replace(done=jnp.maximum(s.done, trunc), info=info)
 
 
-def time_ours(env, seeds: int, steps: int, num_envs: int, hidden) -> dict:
+def time_ours(env, seeds: int, steps: int, num_envs: int, hidden, compile_only: bool = False) -> dict:
     from expectjax import config as config_lib
     from expectjax.train import make_train
 
@@ -63,24 +67,32 @@ def time_ours(env, seeds: int, steps: int, num_envs: int, hidden) -> dict:
                         hidden=hidden, progress=False, tensorboard=False)
     tr = make_train(c, env)
     keys = jnp.stack([jax.random.key(s) for s in range(seeds)])
-    st = jax.jit(jax.vmap(tr.init))(keys, jnp.full((seeds,), 0.5))
+    alphas = jnp.full((seeds,), 0.5)
+    init = jax.jit(jax.vmap(tr.init))
     chunk = jax.jit(jax.vmap(tr.chunk, in_axes=(0, None, None)), donate_argnums=0)
     n_it = steps // c.train_freq
     t0 = time.perf_counter()
-    compiled = chunk.lower(st, 0, n_it).compile()
+    if compile_only:
+        init.lower(keys, alphas).compile()
+        chunk.lower(jax.eval_shape(init, keys, alphas), 0, n_it).compile()
+        return {"compile_s": round(time.perf_counter() - t0, 1)}
+    st = init(keys, alphas)
+    compiled = chunk.lower(jax.eval_shape(init, keys, alphas), 0, n_it).compile()  # as the precompile worker lowers it
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     st, m = compiled(st, 0, n_it)
     jax.block_until_ready(st)
     dt = time.perf_counter() - t0
-    return {"engine": "expectjax td3", "num_envs": num_envs, "seeds": seeds, "steps": steps, "compile_s": round(compile_s, 1),
+    return {"engine": "expectjax td3", "num_envs": num_envs, "seeds": seeds, "steps": steps, "hidden": list(hidden),
+            "compile_s (cache load if precompiled)": round(compile_s, 1),
             "time_s": round(dt, 2), "env_steps_per_s_total": seeds * steps / dt,
-            "final_return_mean": float(np.nanmean(np.asarray(m["return"])))}
+            "last_chunk_return_mean": float(np.nanmean(np.asarray(m["return"])))}
 
 
-def time_rejax(seeds: int, steps: int, hidden) -> dict:
+def time_rejax(seeds: int, steps: int, hidden, compile_only: bool = False) -> dict:
     from rejax import TD3
 
+    # Rejax's TD3 fixes its networks at 64 x 64 (swish); UTD 1: one env, one gradient step per step
     algo = TD3.create(env="brax/hopper", total_timesteps=steps, eval_freq=steps, skip_initial_evaluation=True,
                       num_envs=1, num_epochs=1, fill_buffer=1000, buffer_size=300_000, batch_size=100,
                       learning_rate=3e-4, exploration_noise=0.1, policy_delay=2)
@@ -89,51 +101,86 @@ def time_rejax(seeds: int, steps: int, hidden) -> dict:
     t0 = time.perf_counter()
     compiled = train.lower(keys).compile()
     compile_s = time.perf_counter() - t0
+    if compile_only:
+        return {"compile_s": round(compile_s, 1)}
     t0 = time.perf_counter()
     ts, ev = compiled(keys)
     jax.block_until_ready(ts)
     dt = time.perf_counter() - t0
     ret = np.asarray(ev[1]) if isinstance(ev, (tuple, list)) else np.asarray(jax.tree_util.tree_leaves(ev)[-1])
-    return {"engine": "rejax td3", "num_envs": 1, "seeds": seeds, "steps": steps, "compile_s": round(compile_s, 1),
+    return {"engine": "rejax td3", "num_envs": 1, "seeds": seeds, "steps": steps, "hidden": [64, 64],
+            "compile_s (cache load if precompiled)": round(compile_s, 1),
             "time_s (incl. its one final 128-episode evaluation)": round(dt, 2), "env_steps_per_s_total": seeds * steps / dt,
             "final_eval_return_mean": float(ret.mean())}
 
 
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", type=int, default=40)
     p.add_argument("--steps", type=int, default=100_000)
     p.add_argument("--num-envs", type=int, default=100)
-    p.add_argument("--hidden", default="400,300")
+    p.add_argument("--hidden", default="64,64", help="ours; Rejax's TD3 is fixed at 64,64")
     p.add_argument("--skip-rejax", action="store_true")
+    p.add_argument("--precompile", type=int, default=0, metavar="N",
+                   help="compile every row first in N parallel processes into a persistent compilation cache")
+    p.add_argument("--wait-file", default=None, help="after compiling, wait until this file exists before timing")
+    p.add_argument("--compile-only", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--only", type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--out", default="experiments/results/rejax_compare.json")
     a = p.parse_args(argv)
     hidden = [int(x) for x in a.hidden.split(",")]
-    rows = []
-
-    def record(fn, *args):
-        try:
-            r = fn(*args)
-        except Exception as e:  # keep going: one failure must not lose the other figures
-            r = {"engine": getattr(fn, "__name__", "?"), "error": f"{type(e).__name__}: {str(e)[:400]}"}
-        rows.append(r)
-        print(json.dumps(r), flush=True)
-
-    if not a.skip_rejax:
-        record(time_rejax, a.seeds, a.steps, hidden)
     from expectjax import envs
 
-    brax_hopper = BraxAdapter("hopper")
+    specs = [] if a.skip_rejax else [("rejax td3 (brax hopper)", lambda co: time_rejax(a.seeds, a.steps, hidden, co))]
     for ne in (1, a.num_envs):
-        record(lambda *x: {**time_ours(*x), "env": "brax hopper"}, brax_hopper, a.seeds, a.steps, ne, hidden)
-    ours = envs.make("hopper")
-    record(lambda *x: {**time_ours(*x), "env": "expectjax hopper (gym-v4 parity, MJX)"}, ours, a.seeds, a.steps, a.num_envs, hidden)
-    meta = {"device": str(jax.devices()[0]), "jax": jax.__version__, "date": time.strftime("%Y-%m-%d")}
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+        specs.append((f"ours brax hopper ne={ne}", lambda co, ne=ne: {**time_ours(BraxAdapter("hopper"), a.seeds, a.steps, ne, hidden, co),
+                                                                      "env": "brax hopper"}))
+    specs.append(("ours mjx hopper", lambda co: {**time_ours(envs.make("hopper"), a.seeds, a.steps, a.num_envs, hidden, co),
+                                                 "env": "expectjax hopper (gym-v4 parity, MJX)"}))
+    if a.compile_only:
+        print(json.dumps({"name": specs[a.only][0], **specs[a.only][1](True)}), flush=True)
+        return 0
+    meta = {"device": str(jax.devices()[0]), "jax": jax.__version__, "date": time.strftime("%Y-%m-%d %H:%M"), "argv": argv}
+    rows = []
+
+    def save():
+        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.out).write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+
+    if a.precompile:
+        import subprocess
+
+        t0, todo, procs, pre = time.perf_counter(), list(range(len(specs))), [], []
+        worker_argv = [x for k, x in enumerate(argv) if x != "--precompile" and not x.startswith("--precompile=")
+                       and not (k > 0 and argv[k - 1] == "--precompile")]
+        while todo or procs:
+            while todo and len(procs) < a.precompile:
+                cmd = [sys.executable, os.path.abspath(__file__), *worker_argv, "--compile-only", "--only", str(todo.pop(0))]
+                procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+            time.sleep(0.5)
+            for pr in [q for q in procs if q.poll() is not None]:
+                procs.remove(pr)
+                out, err = pr.communicate()
+                lines = [ln for ln in out.splitlines() if ln.startswith("{")]
+                pre += [json.loads(ln) for ln in lines] or [{"error": f"worker exit {pr.returncode}: {err[-300:]}"}]
+        meta["precompile"] = {"workers": a.precompile, "wall_s": round(time.perf_counter() - t0, 1), "rows": pre}
+        print(f"precompiled {len(specs)} rows in {meta['precompile']['wall_s']} s", flush=True)
+        save()
+    if a.wait_file:
+        while not os.path.exists(a.wait_file):
+            time.sleep(1)
+    for name, fn in specs:
+        try:
+            r = {"name": name, **fn(False)}
+        except Exception as e:  # keep going: one failure must not lose the other figures
+            r = {"name": name, "error": f"{type(e).__name__}: {str(e)[:400]}"}
+        rows.append(r)
+        print(json.dumps(r), flush=True)
+        save()
     print(f"\n{meta}")
     for r in rows:
-        print(f"{r.get('engine', '?'):16} {r.get('env', 'brax hopper'):40} num_envs={r.get('num_envs', '-')!s:>4} "
+        print(f"{r['name']:28} {r.get('env', 'brax hopper'):40} num_envs={r.get('num_envs', '-')!s:>4} "
               f"{r.get('env_steps_per_s_total', float('nan')):>12,.0f} steps/s  {r.get('error', '')}")
     return 0
 
