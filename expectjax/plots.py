@@ -10,7 +10,8 @@ when ``path`` is given. Inputs are plain numbers, so notebooks can call these on
   per method, shared colour scale, the worst point marked;
 * :func:`learning_curves` - training return against env steps (mean and standard error over
   seeds), with :func:`curves_from_metrics` to read them from ``metrics.jsonl`` rows;
-* :func:`perf_vs_alpha` - a score against the expectile level alpha, baselines as lines.
+* :func:`perf_vs_alpha` - a score against the expectile level alpha, baselines as lines;
+* :func:`arm_probabilities` - AutoExpectRL's bandit distribution over training, one panel per run.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ __all__ = [
     "learning_curves",
     "curves_from_metrics",
     "perf_vs_alpha",
+    "arm_probabilities",
     "mean_se",
     "save",
 ]
@@ -205,4 +207,30 @@ def perf_vs_alpha(alphas: Sequence[float], scores: Mapping[str, tuple], *,
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    return _finish(fig, path)
+
+
+def arm_probabilities(rows: Sequence[Mapping], runs: Sequence[Mapping], arms: Sequence[float], *,
+                      learning_starts: Optional[int] = None, title: str = "", path=None) -> Figure:
+    """One panel per run of ``runs.json``: p(d) of every arm at the end of each chunk, from the
+    ``arm_probs`` column of ``metrics.jsonl`` rows; a dotted line at ``learning_starts``."""
+    fig = Figure(figsize=(4.2 * max(len(runs), 1), 3.2), layout="constrained")
+    axes = [fig.add_subplot(1, max(len(runs), 1), i + 1) for i in range(len(runs))]
+    for ax, r in zip(axes, runs):
+        mine = sorted((row for row in rows if row["run"] == r["index"]), key=lambda row: row["step"])
+        step = np.array([row["step"] for row in mine])
+        probs = np.array([row["arm_probs"] for row in mine], float).reshape(len(mine), -1)  # (chunks, arms)
+        for d, a in enumerate(arms):
+            ax.plot(step, probs[:, d], marker="o", ms=3, label=f"alpha={a:g}")
+        if learning_starts is not None:
+            ax.axvline(learning_starts, color="k", ls=":", lw=1)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("arm probability")
+        ax.set_title(f"seed {r.get('seed', r['index'])}", fontsize=9)
+        ax.grid(alpha=0.3)
+    if axes:
+        axes[0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
     return _finish(fig, path)

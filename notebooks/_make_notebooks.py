@@ -443,27 +443,11 @@ One panel per run: $p(d)$ of every arm at the end of each chunk; the dotted line
 `learning_starts`. With raw returns in the hundreds or thousands, $\\eta f / p$ is large and the
 distribution can concentrate within a few episodes: this is the rule as the paper states it."""),
         ("code", '''\
-from matplotlib.figure import Figure
-
 rows = read_jsonl(out_dir / "metrics.jsonl")
 runs = json.loads((out_dir / "runs.json").read_text())
-fig = Figure(figsize=(4.2 * len(runs), 3.2), layout="constrained")
-axes = [fig.add_subplot(1, len(runs), i + 1) for i in range(len(runs))]
-for ax, r in zip(axes, runs):
-    mine = sorted((row for row in rows if row["run"] == r["index"]), key=lambda row: row["step"])
-    step = np.array([row["step"] for row in mine])
-    probs = np.array([row["arm_probs"] for row in mine])  # (chunks, arms)
-    for d, a in enumerate(arms):
-        ax.plot(step, probs[:, d], marker="o", ms=3, label=f"alpha={a:g}")
-    ax.axvline(learning_starts, color="k", ls=":", lw=1)
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("arm probability")
-    ax.set_title(f"seed {r['seed']}", fontsize=9)
-    ax.grid(alpha=0.3)
-axes[0].legend(fontsize=8)
-fig.suptitle(f"AutoExpectRL on {env}: bandit over expectiles (eta={eta:g})", fontsize=10)
-show(fig, out_dir / "arm_probs.png")
+show(plots.arm_probabilities(rows, runs, arms, learning_starts=learning_starts,
+                             title=f"AutoExpectRL on {env}: bandit over expectiles (eta={eta:g})"),
+     out_dir / "arm_probs.png")
 show(plots.learning_curves(plots.curves_from_metrics(rows, key="return", group=lambda row: "AutoExpectRL"),
                            title=f"AutoExpectRL on {env}: training return (mean over seeds)"),
      out_dir / "learning_curves.png")'''),

@@ -112,7 +112,14 @@ def test_plots_write_pngs(tmp_path):
     plots.learning_curves(curves, path=tmp_path / "learn.png")
     plots.perf_vs_alpha([0.2, 0.3, 0.4, 0.5], {"ExpectRL": ([1, 2, 3, 2], [0.1, 0.2, 0.1, 0.3])},
                         baselines={"TD3": (1.5, 0.2)}, path=tmp_path / "alpha.png")
-    for name in ("curve", "heat2", "heat3", "learn", "alpha"):
+    arm_rows = [{"step": s, "run": r, "arm_probs": [0.25] * 4 if s == 100 else [0.7, 0.1, 0.1, 0.1]}
+                for s in (200, 100) for r in (0, 1)]
+    fig = plots.arm_probabilities(arm_rows, [{"index": 0, "seed": 0}, {"index": 1, "seed": 1}], [0.2, 0.3, 0.4, 0.5],
+                                  learning_starts=150, path=tmp_path / "arms.png")
+    line = fig.axes[0].lines[0]  # alpha=0.2 of run 0, sorted by step
+    np.testing.assert_array_equal(line.get_xdata(), [100, 200])
+    np.testing.assert_allclose(line.get_ydata(), [0.25, 0.7])
+    for name in ("curve", "heat2", "heat3", "learn", "alpha", "arms"):
         assert is_png(tmp_path / f"{name}.png"), name
 
 

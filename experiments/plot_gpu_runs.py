@@ -1,0 +1,73 @@
+"""Figures and a summary table of the GPU learning runs kept under experiments/results/.
+
+    python experiments/plot_gpu_runs.py [experiments/results/h100_20261212_s2]
+
+Reads each run folder's metrics.jsonl / runs.json / config.json (the files
+``python -m expectjax.run`` writes) and writes into the same folder:
+  learning_curves.png   training return of every run folder (mean and s.e. over seeds)
+  arm_probs.png         AutoExpectRL's arm probabilities (for folders with algo=auto)
+  fast_vs_xml.png       the fast solver setting against the XML's, where both folders exist
+  summary.md            one row per folder: config, steps reached, return at the end, wall time
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from expectjax import plots  # noqa: E402
+
+LABELS = {
+    "learn_expectrl": "ExpectRL a=0.3, hopper (solver 4/8)",
+    "learn_xml": "ExpectRL a=0.3, hopper (XML solver 100/50)",
+    "learn_auto": "AutoExpectRL, hopper",
+    "learn_dr": "ExpectRL a=0.3 + DR, hopper3",
+}
+
+
+def read_folder(p: Path):
+    rows = [json.loads(x) for x in (p / "metrics.jsonl").read_text().splitlines() if x.strip()]
+    return rows, json.loads((p / "runs.json").read_text()), json.loads((p / "config.json").read_text())
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    root = Path(argv[0] if argv else "experiments/results/h100_20261212_s2")
+    folders = sorted(p for p in root.iterdir() if (p / "metrics.jsonl").is_file())
+    if not folders:
+        print(f"no run folders (with metrics.jsonl) under {root}", file=sys.stderr)
+        return 2
+    curves, table = {}, []
+    for p in folders:
+        rows, runs, cfg = read_folder(p)
+        label = LABELS.get(p.name, p.name)
+        curves[label] = plots.curves_from_metrics(rows, group=lambda r: "all")["all"]
+        last = max(r["step"] for r in rows)
+        final = [r["return"] for r in rows if r["step"] == last and r["return"] is not None]
+        summary = json.loads((p / "summary.json").read_text()) if (p / "summary.json").is_file() else {}
+        table.append((p.name, cfg["env"], cfg["algo"], cfg.get("dr"), len(runs), cfg["steps"], last,
+                      ", ".join(f"{x:.0f}" for x in final), summary.get("wall_s", "cut"),
+                      summary.get("env_steps_per_s_total", "-")))
+        if cfg["algo"] == "auto":
+            plots.arm_probabilities(rows, runs, cfg["arms"], learning_starts=cfg["learning_starts"],
+                                    title=f"AutoExpectRL on {cfg['env']}: arm probabilities (eta={cfg['eta']:g})",
+                                    path=p / "arm_probs.png")
+    plots.learning_curves(curves, title="H100 learning runs (num_envs 100, UTD 1)", path=root / "learning_curves.png")
+    if "learn_expectrl" in [p.name for p in folders] and "learn_xml" in [p.name for p in folders]:
+        reach = max(r["step"] for r in read_folder(root / "learn_xml")[0])
+        pair = {k: v for k, v in curves.items() if k in (LABELS["learn_expectrl"], LABELS["learn_xml"])}
+        pair = {k: tuple(a[x <= reach] for a in (x, m, se)) for k, (x, m, se) in pair.items()}
+        plots.learning_curves(pair, title=f"solver settings, equal env steps (to {reach:,})", path=root / "fast_vs_xml.png")
+    head = "| folder | env | algo | dr | runs | steps asked | steps reached | return per run at the end | wall s | env steps/s total |"
+    lines = [head, "|---" * (head.count("|") - 1) + "|"]
+    lines += ["| " + " | ".join(str(x) for x in row) + " |" for row in table]
+    (root / "summary.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
