@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# The device calls still owed to the throughput and foundation issues, one program compiling at
+# a time (parallel compile processes made every compile 3-4x slower: BENCHMARKS.md).
+#   bash experiments/device_call_perf.sh bench    # ~9 min: bench before/after the update options, Rejax side by side
+#   bash experiments/device_call_perf.sh envstep  # ~9 min: env step cost of hopper, walker2d, humanoidstandup
+# JSON lands in $OUT as each row finishes (a cut call keeps what it measured).
+set -u
+OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
+export PYTHONUNBUFFERED=1
+START=$SECONDS; DEADLINE=$((START + ${BUDGET_S:-560}))
+left() { echo $((DEADLINE - SECONDS)); }
+quiet() { grep -v -i -E "warp|deprecat|warnings.warn|UserWarning|copier|^\s*$"; }
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
+case "${1:-bench}" in
+  bench)
+    # naive, then (R=40, num_envs=100) plain and with each option, then R=1 and R=200 at 100 envs
+    timeout $(( $(left) - 200 )) python3 experiments/bench.py --envs hopper3 --runs 1,40,200 --num-envs 100 --iters 20 \
+      --variant update_unroll=5 --variant fused_adam=true --variant update_unroll=5,fused_adam=true \
+      --variant-only-runs 40 --variant-only-num-envs 100 --out "$OUT/bench.json" 2>&1 | quiet | tail -14
+    timeout $(( $(left) - 5 )) python3 experiments/rejax_compare.py --seeds 40 --steps 30000 --num-envs 100 \
+      --out "$OUT/rejax.json" 2>&1 | quiet | tail -8 ;;
+  envstep)
+    timeout $(( $(left) - 5 )) python3 experiments/env_solver_probe.py --skip-deviation --envs hopper,walker2d,humanoidstandup \
+      --scan-steps 10 --repeats 2 --precompile 3 --out "$OUT/env_step.json" 2>&1 | quiet | tail -24 ;;
+  *) echo "usage: $0 bench|envstep" >&2; exit 2 ;;
+esac
