@@ -1,6 +1,6 @@
 """Figures and a summary table of the GPU learning runs kept under experiments/results/.
 
-    python experiments/plot_gpu_runs.py [experiments/results/h100_20261212_s2]
+    python experiments/plot_gpu_runs.py [FOLDER [TITLE]]   (default: experiments/results/h100_20261212_s2)
 
 Reads each run folder's metrics.jsonl / runs.json / config.json (the files
 ``python -m expectjax.run`` writes) and writes into the same folder:
@@ -25,6 +25,8 @@ LABELS = {
     "learn_xml": "ExpectRL a=0.3, hopper (XML solver 100/50)",
     "learn_auto": "AutoExpectRL, hopper",
     "learn_dr": "ExpectRL a=0.3 + DR, hopper3",
+    "fast": "num_envs 100, solver 4/8",
+    "naive": "num_envs 1, XML solver 100/50",
 }
 
 
@@ -55,7 +57,8 @@ def main(argv=None) -> int:
             plots.arm_probabilities(rows, runs, cfg["arms"], learning_starts=cfg["learning_starts"],
                                     title=f"AutoExpectRL on {cfg['env']}: arm probabilities (eta={cfg['eta']:g})",
                                     path=p / "arm_probs.png")
-    plots.learning_curves(curves, title="H100 learning runs (num_envs 100, UTD 1)", path=root / "learning_curves.png")
+    title = argv[1] if len(argv) > 1 else "H100 learning runs (num_envs 100, UTD 1)"
+    plots.learning_curves(curves, title=title, path=root / "learning_curves.png")
     if "learn_expectrl" in [p.name for p in folders] and "learn_xml" in [p.name for p in folders]:
         reach = max(r["step"] for r in read_folder(root / "learn_xml")[0])
         pair = {k: v for k, v in curves.items() if k in (LABELS["learn_expectrl"], LABELS["learn_xml"])}
