@@ -22,6 +22,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from experiments import precompile  # noqa: E402
 
 
 def _peak_bytes():
@@ -142,37 +143,6 @@ def _parse_variant(text: str) -> dict:
     return {kv.split("=")[0]: getattr(c, kv.split("=")[0]) for kv in text.split(",") if kv}
 
 
-def _drop_option(argv, name: str) -> list:
-    """argv without ``name VALUE`` / ``name=VALUE``."""
-    out, skip = [], False
-    for x in argv:
-        if skip:
-            skip = False
-        elif x == name:
-            skip = True
-        elif not x.startswith(name + "="):
-            out.append(x)
-    return out
-
-
-def _precompile(argv, n_configs: int, workers: int) -> list:
-    """Compiles every configuration in ``workers`` parallel processes into the persistent cache."""
-    import subprocess
-
-    rows, procs, todo = [], [], list(range(n_configs))
-    while todo or procs:
-        while todo and len(procs) < workers:
-            i = todo.pop(0)
-            cmd = [sys.executable, __file__, *argv, "--compile-only", "--only", str(i)]
-            procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True))
-        time.sleep(0.5)
-        for pr in [p for p in procs if p.poll() is not None]:
-            procs.remove(pr)
-            out = [ln for ln in pr.stdout.read().splitlines() if ln.startswith("{")]
-            rows += [json.loads(ln) for ln in out] or [{"kind": "compile", "error": f"worker exit {pr.returncode}"}]
-    return rows
-
-
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -206,9 +176,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="experiments/results/bench.json")
     a = p.parse_args(argv)
     if a.precompile or a.compile_only:
-        os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", "/tmp/expectjax-jax-cache")
-        os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
-        os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+        precompile.enable_cache()
     import jax
 
     envs_ = a.envs.split(",")
@@ -248,14 +216,11 @@ def main(argv=None) -> int:
         os.replace(tmp, a.out)
 
     if a.precompile and configs:
-        t0 = time.perf_counter()
-        pre = _precompile(_drop_option(argv, "--precompile"), len(configs), a.precompile)
-        meta["precompile"] = {"workers": a.precompile, "wall_s": round(time.perf_counter() - t0, 1), "rows": pre}
+        pre, wall = precompile.run_workers(__file__, argv, len(configs), a.precompile)
+        meta["precompile"] = {"workers": a.precompile, "wall_s": wall, "rows": pre}
         print(f"precompiled {len(configs)} configurations in {meta['precompile']['wall_s']} s", flush=True)
         save()
-    if a.wait_file:
-        while not Path(a.wait_file).exists():
-            time.sleep(1)
+    precompile.wait_for(a.wait_file)
     for e, r, n, v in configs:
         try:
             row = bench_train(e, r, n, a.iters if n > 1 else max(2, a.iters // 4), hidden, {**extra, **v})

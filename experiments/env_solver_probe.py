@@ -33,10 +33,10 @@ import warnings
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-if any(x.startswith("--precompile") or x == "--compile-only" for x in sys.argv):  # before jax is imported
-    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", "/tmp/expectjax-jax-cache")
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
-    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+from experiments import precompile  # noqa: E402
+
+if precompile.wants_cache(sys.argv):  # before jax is imported
+    precompile.enable_cache()
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -273,26 +273,11 @@ def main(argv=None):
             print(json.dumps(compile_timing(name, it, ls, n, a.scan_steps)), flush=True)
             return None
         if a.precompile:
-            import subprocess
-
-            t0, todo, procs, pre = time.perf_counter(), list(range(len(jobs) * len(_ints(a.num_envs)))), [], []
-            worker_argv = [x for k, x in enumerate(argv) if x != "--precompile" and not x.startswith("--precompile=")
-                           and not (k > 0 and argv[k - 1] == "--precompile")]
-            while todo or procs:
-                while todo and len(procs) < a.precompile:
-                    cmd = [sys.executable, os.path.abspath(__file__), *worker_argv, "--compile-only", "--only", str(todo.pop(0))]
-                    procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True))
-                time.sleep(0.5)
-                for pr in [q for q in procs if q.poll() is not None]:
-                    procs.remove(pr)
-                    lines = [ln for ln in pr.stdout.read().splitlines() if ln.startswith("{")]
-                    pre += [json.loads(ln) for ln in lines] or [dict(kind="compile", error=f"worker exit {pr.returncode}")]
-            result["precompile"] = dict(workers=a.precompile, wall_s=round(time.perf_counter() - t0, 1), rows=pre)
+            pre, wall = precompile.run_workers(__file__, argv, len(jobs) * len(_ints(a.num_envs)), a.precompile)
+            result["precompile"] = dict(workers=a.precompile, wall_s=wall, rows=pre)
             print(f"precompiled {len(pre)} timing programs in {result['precompile']['wall_s']} s", flush=True)
             save()
-        if a.wait_file:
-            while not os.path.exists(a.wait_file):
-                time.sleep(1)
+        precompile.wait_for(a.wait_file)
         print(f"== timing on {result['device']}")
         for name, it, ls in jobs:
             result["timing"] += timing(name, it, ls, num_envs=_ints(a.num_envs),

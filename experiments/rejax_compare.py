@@ -21,10 +21,10 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-if any(x.startswith("--precompile") or x == "--compile-only" for x in sys.argv):  # before jax is imported
-    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", "/tmp/expectjax-jax-cache")
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
-    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+from experiments import precompile  # noqa: E402
+
+if precompile.wants_cache(sys.argv):  # before jax is imported
+    precompile.enable_cache()
 
 import jax
 import jax.numpy as jnp
@@ -149,27 +149,11 @@ def main(argv=None) -> int:
         Path(a.out).write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
 
     if a.precompile:
-        import subprocess
-
-        t0, todo, procs, pre = time.perf_counter(), list(range(len(specs))), [], []
-        worker_argv = [x for k, x in enumerate(argv) if x != "--precompile" and not x.startswith("--precompile=")
-                       and not (k > 0 and argv[k - 1] == "--precompile")]
-        while todo or procs:
-            while todo and len(procs) < a.precompile:
-                cmd = [sys.executable, os.path.abspath(__file__), *worker_argv, "--compile-only", "--only", str(todo.pop(0))]
-                procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
-            time.sleep(0.5)
-            for pr in [q for q in procs if q.poll() is not None]:
-                procs.remove(pr)
-                out, err = pr.communicate()
-                lines = [ln for ln in out.splitlines() if ln.startswith("{")]
-                pre += [json.loads(ln) for ln in lines] or [{"error": f"worker exit {pr.returncode}: {err[-300:]}"}]
-        meta["precompile"] = {"workers": a.precompile, "wall_s": round(time.perf_counter() - t0, 1), "rows": pre}
+        pre, wall = precompile.run_workers(__file__, argv, len(specs), a.precompile)
+        meta["precompile"] = {"workers": a.precompile, "wall_s": wall, "rows": pre}
         print(f"precompiled {len(specs)} rows in {meta['precompile']['wall_s']} s", flush=True)
         save()
-    if a.wait_file:
-        while not os.path.exists(a.wait_file):
-            time.sleep(1)
+    precompile.wait_for(a.wait_file)
     for name, fn in specs:
         try:
             r = {"name": name, **fn(False)}
