@@ -157,3 +157,16 @@ def test_paper_numbers_cover_every_cell():
     from expectjax import envs
 
     assert sets == set(envs.SET_NAMES)
+
+
+def test_precompile_worker_argv_and_bench_variants():
+    from experiments import bench, precompile
+
+    argv = ["--envs", "hopper3", "--precompile", "3", "--iters=5", "--precompile=2", "--out", "x.json"]
+    assert precompile.drop_option(argv, "--precompile") == ["--envs", "hopper3", "--iters=5", "--out", "x.json"]
+    assert bench._parse_variant("base") == {}
+    assert bench._parse_variant("update_unroll=5,fused_adam=true") == {"update_unroll": 5, "fused_adam": True}
+    from expectjax.config import ConfigError
+
+    with pytest.raises(ConfigError):
+        bench._parse_variant("update_unroll=0")  # validated like the command line
