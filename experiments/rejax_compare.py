@@ -7,8 +7,12 @@ Rejax (`rejax` from PyPI, with distrax, gymnax, tfp-nightly) steps `brax.envs.cr
 env and takes one gradient step per transition (UTD 1), bootstrapping with (1 - done) where done
 includes time-outs. We run our trainer on the SAME Brax env through a small adapter (our API:
 reset(key, omega), no auto-reset, truncation flagged so time-outs bootstrap), and on our
-Gymnasium-parity MJX hopper, both at UTD 1, each at num_envs 1 (the paper's sequencing) and at
---num-envs (the fast setting). Compile time is reported apart from the timed run.
+Gymnasium-parity MJX hopper, all at UTD 1: on the Brax hopper at num_envs 1 (the paper's
+sequencing) and at --num-envs (the fast setting), on ours at --num-envs. Rejax's TD3 fixes its
+networks at 64 x 64 (swish), so ours default to --hidden 64,64 here. Compile time is reported
+apart from the timed run; ``--precompile N`` compiles the rows first in N processes (keep N
+small: experiments/precompile.py). Needs on the device machine: rejax 0.1.3, gymnax 0.0.9
+(1.0 breaks rejax), distrax, tfp-nightly, dm-tree, gast, decorator, carried as wheels.
 """
 
 from __future__ import annotations
