@@ -1,4 +1,7 @@
 #!/usr/bin/env bash
+# KEPT AS THE RECORD of the 2026-12-12 call it ran. Its 14 parallel compile processes made every
+# compile 3-4x slower and no timing phase finished (experiments/BENCHMARKS.md): for the timings
+# it was meant to take, use experiments/device_call_perf.sh (one compile at a time).
 # One device call (2026-12-12, session 2), GPU phases one at a time, compiles overlapped:
 #   t=0    precompile (parallel CPU processes, persistent cache) of the env-step timings, the
 #          training bench and the Rejax side-by-side; AutoExpectRL on hopper starts
