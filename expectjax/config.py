@@ -289,12 +289,9 @@ def check_device_count(c: Config) -> None:
     d = str(c.devices).strip().lower()
     if d == "all" or multi_process(c) or os.environ.get("JAX_COORDINATOR_ADDRESS"):
         return
-    import jax
+    from expectjax import sharding
 
-    n = jax.local_device_count()
-    if int(d) > n:
-        raise ConfigError(f"devices={d} but there are {n} local device(s) ({jax.local_devices()[0].platform}); "
-                          f"use devices=all or 1..{n}")
+    sharding.make_mesh(d)  # raises ConfigError naming the local device count
 
 
 DEFAULT_ALPHA = 0.3

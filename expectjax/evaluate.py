@@ -61,6 +61,7 @@ __all__ = [
     "summarize",
     "evaluate_grid",
     "evaluate_nominal",
+    "grid_and_reference",
     "load_run_folder",
     "evaluate_run_folder",
     "EvalArgs",
@@ -312,6 +313,23 @@ def evaluate_nominal(ev: Evaluator, params, head, *, episodes: int = 30, key=Non
     return NominalResult(omega=ref, returns=returns, mean=returns.mean(-1), std=returns.std(-1))
 
 
+def grid_and_reference(ev: Evaluator, params, head, *, points_per_dim: int, episodes: int, key,
+                       nominal_only: bool = False, chunk_size: Optional[int] = None,
+                       memory_bytes: Optional[int] = None, progress: bool = False, desc: str = "eval", mesh=None):
+    """The set's grid and its reference omega in ONE program (the reference as the last point).
+
+    Returns ``(points (K, D), grid returns ([R,] K, E), reference returns ([R,] E), chunk used)``;
+    K = 0 when ``nominal_only`` or the env has no uncertainty set (D = 0).
+    """
+    uset = ev.env.uset
+    D = _set_dim(uset)
+    ref = np.asarray(uset.reference, np.float32).reshape(1, D)
+    points = ref[:0] if nominal_only or D == 0 else np.asarray(uset.grid(points_per_dim), np.float32).reshape(-1, D)
+    returns, chunk = run_slots(ev, params, head, np.concatenate([points, ref], axis=0), key, episodes=episodes,
+                               chunk_size=chunk_size, memory_bytes=memory_bytes, progress=progress, desc=desc, mesh=mesh)
+    return points, returns[..., :-1, :], returns[..., -1, :], chunk
+
+
 # ------------------------------------------------------------------------------ impure shell
 class EvalError(ValueError):
     """Bad evaluation input: the message says what is wrong and what is accepted."""
@@ -457,17 +475,14 @@ def evaluate_run_folder(folder, grid: int = 10, episodes: int = 30, *, seed: int
     nominal_only = nominal_only or D == 0
     names = list(getattr(uset, "names", ())) or [f"omega{i}" for i in range(D)]
     ref = np.asarray(uset.reference, np.float32).reshape(D)
-    points = np.zeros((0, D), np.float32) if nominal_only else np.asarray(uset.grid(grid), np.float32).reshape(-1, D)
     if D == 0 and progress:
         print(f"expectjax.evaluate: env {loaded.config.env!r} has no uncertainty set: nominal evaluation only",
               file=sys.stderr)
-    omegas = np.concatenate([points, ref[None]], axis=0)  # the reference last: one program for both
     ev = make_evaluator(env, policy_fn(loaded.trainer), episode_length)
-    returns, chunk_used = run_slots(ev, loaded.actor, loaded.head, omegas, jax.random.key(seed), episodes=episodes,
-                                    chunk_size=chunk, memory_bytes=None if memory_mb is None else memory_mb << 20,
-                                    progress=progress, mesh=mesh,
-                                    desc=f"eval {loaded.config.env}")
-    grid_ret, nom_ret = returns[:, :-1], returns[:, -1]  # (R, K, E), (R, E)
+    points, grid_ret, nom_ret, chunk_used = grid_and_reference(  # (K, D), (R, K, E), (R, E)
+        ev, loaded.actor, loaded.head, points_per_dim=grid, episodes=episodes, key=jax.random.key(seed),
+        nominal_only=nominal_only, chunk_size=chunk, memory_bytes=None if memory_mb is None else memory_mb << 20,
+        progress=progress, desc=f"eval {loaded.config.env}", mesh=mesh)
     s = summarize(grid_ret) if not nominal_only else None
     out_runs = []
     for i, r in enumerate(loaded.runs):

@@ -380,14 +380,11 @@ class Session:
         actor, heads = jax.tree_util.tree_map(lambda x: np.asarray(x)[:len(self.specs)], (actor, heads))
         if not hasattr(self, "_eval_mesh"):
             self._eval_mesh = sharding.make_mesh(c.devices, local=True)
-        ref = np.asarray(self.env.uset.reference, np.float32).reshape(1, -1)
-        D = ref.shape[1]
-        points = np.asarray(self.env.uset.grid(c.eval_grid), np.float32).reshape(-1, D) if D else ref[:0]
-        # the grid and the reference in one program (one compile), as evaluate_run_folder does
-        returns, _ = evaluate.run_slots(self._evaluator, actor, heads, np.concatenate([points, ref]),
-                                        jax.random.key(0), episodes=c.eval_episodes, mesh=self._eval_mesh)
-        nominal = returns[:, -1].mean(-1)
-        grid = evaluate.summarize(returns[:, :-1]) if D else None
+        points, grid_ret, nom_ret, _ = evaluate.grid_and_reference(  # one program, one compile
+            self._evaluator, actor, heads, points_per_dim=c.eval_grid, episodes=c.eval_episodes,
+            key=jax.random.key(0), mesh=self._eval_mesh)
+        nominal = nom_ret.mean(-1)
+        grid = evaluate.summarize(grid_ret) if len(points) else None
         with open(self.out / "evals.jsonl", "a") as f:
             for s in self.specs:
                 row = {"step": step, "run": s.index, "seed": s.seed, "alpha": s.alpha,

@@ -246,7 +246,7 @@ def make_train(config: Config, env) -> Trainer:
             ts, (loss, q) = critic_step(ts, batch, k[1])
             return ts, (batch, loss, q)
 
-        ts, (batches, closs, q) = jax.lax.scan(one, ts, keys, unroll=c.policy_delay if c.update_unroll > 1 else 1)
+        ts, (batches, closs, q) = jax.lax.scan(one, ts, keys, unroll=c.update_unroll > 1)  # True: the whole cycle
         last = jax.tree_util.tree_map(lambda x: x[-1], batches)
         ts, aloss = actor_step(ts, last)
         return ts, (jnp.mean(closs), aloss, jnp.mean(q))

@@ -139,8 +139,9 @@ def _parse_variant(text: str) -> dict:
 
     if text in ("", "base"):
         return {}
-    c = config_lib.parse([kv for kv in text.split(",") if kv])
-    return {kv.split("=")[0]: getattr(c, kv.split("=")[0]) for kv in text.split(",") if kv}
+    pairs = [kv for kv in text.split(",") if kv]
+    c = config_lib.parse(pairs)
+    return {k: getattr(c, k) for k in (kv.split("=", 1)[0] for kv in pairs)}
 
 
 def main(argv=None) -> int:
@@ -192,10 +193,10 @@ def main(argv=None) -> int:
     vnes = None if a.variant_only_num_envs is None else {int(x) for x in a.variant_only_num_envs.split(",")}
     # order: the naive rows, then each (env, R, num_envs) that has variants with its variants (the
     # before/after pairs, most wanted if a call is cut short), then the rest of the grid
-    naive = [(e, 1, 1, {}) for e in envs_]
+    naive_cfgs = [(e, 1, 1, {}) for e in envs_]
     grid = [(e, r, n) for e in envs_ for r in runs for n in nes if (r, n) != (1, 1)]
     with_v = [g for g in grid if variants and (vruns is None or g[1] in vruns) and (vnes is None or g[2] in vnes)]
-    configs = naive + [(*g, v) for g in with_v for v in [{}] + variants] + [(*g, {}) for g in grid if g not in with_v]
+    configs = naive_cfgs + [(*g, v) for g in with_v for v in [{}] + variants] + [(*g, {}) for g in grid if g not in with_v]
     if a.skip_train:
         configs = []
     if a.compile_only:  # a precompile worker: one configuration, nothing run

@@ -42,12 +42,12 @@ def main(argv=None) -> int:
     if not folders:
         print(f"no run folders (with metrics.jsonl) under {root}", file=sys.stderr)
         return 2
-    curves, table = {}, []
+    curves, table, reached = {}, [], {}
     for p in folders:
         rows, runs, cfg = read_folder(p)
         label = LABELS.get(p.name, p.name)
         curves[label] = plots.curves_from_metrics(rows, group=lambda r: "all")["all"]
-        last = max(r["step"] for r in rows)
+        last = reached[p.name] = max(r["step"] for r in rows)
         final = [r["return"] for r in rows if r["step"] == last and r["return"] is not None]
         summary = json.loads((p / "summary.json").read_text()) if (p / "summary.json").is_file() else {}
         table.append((p.name, cfg["env"], cfg["algo"], cfg.get("dr"), len(runs), cfg["steps"], last,
@@ -59,8 +59,8 @@ def main(argv=None) -> int:
                                     path=p / "arm_probs.png")
     title = argv[1] if len(argv) > 1 else "H100 learning runs (num_envs 100, UTD 1)"
     plots.learning_curves(curves, title=title, path=root / "learning_curves.png")
-    if "learn_expectrl" in [p.name for p in folders] and "learn_xml" in [p.name for p in folders]:
-        reach = max(r["step"] for r in read_folder(root / "learn_xml")[0])
+    if {"learn_expectrl", "learn_xml"} <= set(reached):
+        reach = reached["learn_xml"]
         pair = {k: v for k, v in curves.items() if k in (LABELS["learn_expectrl"], LABELS["learn_xml"])}
         pair = {k: tuple(a[x <= reach] for a in (x, m, se)) for k, (x, m, se) in pair.items()}
         plots.learning_curves(pair, title=f"solver settings, equal env steps (to {reach:,})", path=root / "fast_vs_xml.png")
