@@ -3,6 +3,7 @@
 # a time (parallel compile processes made every compile 3-4x slower: BENCHMARKS.md).
 #   bash experiments/device_call_perf.sh bench    # ~9 min: bench before/after the update options, Rejax side by side
 #   bash experiments/device_call_perf.sh envstep  # ~9 min: env step cost of hopper, walker2d, humanoidstandup
+#   BUDGET_S=280 bash experiments/device_call_perf.sh ant  # ~4 min: ant3 naive and R=40 x 100 envs
 # JSON lands in $OUT as each row finishes (a cut call keeps what it measured).
 set -u
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
@@ -22,5 +23,8 @@ case "${1:-bench}" in
   envstep)
     timeout $(( $(left) - 5 )) python3 experiments/env_solver_probe.py --skip-deviation --envs hopper,walker2d,humanoidstandup \
       --scan-steps 10 --repeats 2 --precompile 3 --out "$OUT/env_step.json" 2>&1 | quiet | tail -24 ;;
-  *) echo "usage: $0 bench|envstep" >&2; exit 2 ;;
+  ant)
+    timeout $(( $(left) - 5 )) python3 experiments/bench.py --envs ant3 --runs 40 --num-envs 100 --iters 10 \
+      --out "$OUT/bench_ant.json" 2>&1 | quiet | tail -6 ;;
+  *) echo "usage: $0 bench|envstep|ant" >&2; exit 2 ;;
 esac
