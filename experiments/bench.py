@@ -173,6 +173,8 @@ def main(argv=None) -> int:
     p.add_argument("--wait-file", default=None, help="after compiling, wait until this file exists before timing")
     p.add_argument("--compile-only", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--only", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--skip-naive", action="store_true",
+                   help="no naive row (a second process of the same call, e.g. under other XLA_FLAGS)")
     p.add_argument("--quick", action="store_true", help="tiny sizes for a CPU")
     p.add_argument("--out", default="experiments/results/bench.json")
     a = p.parse_args(argv)
@@ -193,7 +195,7 @@ def main(argv=None) -> int:
     vnes = None if a.variant_only_num_envs is None else {int(x) for x in a.variant_only_num_envs.split(",")}
     # order: the naive rows, then each (env, R, num_envs) that has variants with its variants (the
     # before/after pairs, most wanted if a call is cut short), then the rest of the grid
-    naive_cfgs = [(e, 1, 1, {}) for e in envs_]
+    naive_cfgs = [] if a.skip_naive else [(e, 1, 1, {}) for e in envs_]
     grid = [(e, r, n) for e in envs_ for r in runs for n in nes if (r, n) != (1, 1)]
     with_v = [g for g in grid if variants and (vruns is None or g[1] in vruns) and (vnes is None or g[2] in vnes)]
     configs = naive_cfgs + [(*g, v) for g in with_v for v in [{}] + variants] + [(*g, {}) for g in grid if g not in with_v]
@@ -207,7 +209,7 @@ def main(argv=None) -> int:
     meta = {
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "device": str(jax.devices()[0]),
         "device_kind": getattr(jax.devices()[0], "device_kind", "?"), "jax": jax.__version__, "hidden": hidden, "extra": extra,
-        "argv": argv,
+        "argv": argv, "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }
 
     def save():

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The device calls still owed to the throughput and foundation issues, one program compiling at
 # a time (parallel compile processes made every compile 3-4x slower: BENCHMARKS.md).
-#   bash experiments/device_call_perf.sh bench    # ~9 min: bench before/after the update options, Rejax side by side
+#   bash experiments/device_call_perf.sh bench    # ~9 min: bench before/after the update options, Rejax side by side, command buffers
 #   bash experiments/device_call_perf.sh envstep  # ~9 min: env step cost of hopper, walker2d, humanoidstandup
 #   BUDGET_S=280 bash experiments/device_call_perf.sh ant  # ~4 min: ant3 naive and R=40 x 100 envs
 # JSON lands in $OUT as each row finishes (a cut call keeps what it measured).
@@ -18,8 +18,13 @@ case "${1:-bench}" in
     timeout $(( $(left) - 200 )) python3 experiments/bench.py --envs hopper3 --runs 1,40,200 --num-envs 100 --iters 20 \
       --variant update_unroll=5 --variant fused_adam=true --variant update_unroll=5,fused_adam=true \
       --variant-only-runs 40 --variant-only-num-envs 100 --out "$OUT/bench.json" 2>&1 | quiet | tail -14
-    timeout $(( $(left) - 5 )) python3 experiments/rejax_compare.py --seeds 40 --steps 30000 --num-envs 100 \
-      --out "$OUT/rejax.json" 2>&1 | quiet | tail -8 ;;
+    timeout $(( $(left) - 80 )) python3 experiments/rejax_compare.py --seeds 40 --steps 10000 --num-envs 100 \
+      --out "$OUT/rejax.json" 2>&1 | quiet | tail -8
+    # XLA:GPU command buffers (CUDA graphs) for while loops and conditionals: fewer kernel launches,
+    # same program; the R=40 x 100 base row again, in its own process (XLA_FLAGS is read at start)
+    XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" timeout $(( $(left) - 5 )) \
+      python3 experiments/bench.py --envs hopper3 --runs 40 --num-envs 100 --iters 20 --skip-naive \
+      --out "$OUT/bench_cmdbuf.json" 2>&1 | quiet | tail -4 ;;
   envstep)
     timeout $(( $(left) - 5 )) python3 experiments/env_solver_probe.py --skip-deviation --envs hopper,walker2d,humanoidstandup \
       --scan-steps 10 --repeats 2 --precompile 3 --out "$OUT/env_step.json" 2>&1 | quiet | tail -24 ;;
