@@ -14,11 +14,11 @@ quiet() { grep -v -i -E "warp|deprecat|warnings.warn|UserWarning|copier|^\s*$"; 
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
 case "${1:-bench}" in
   bench)
-    # naive, then (R=40, num_envs=100) plain and with each option, then R=1 and R=200 at 100 envs
-    timeout $(( $(left) - 200 )) python3 experiments/bench.py --envs hopper3 --runs 1,40,200 --num-envs 100 --iters 20 \
+    # naive, then (R=40, num_envs=100) plain and with each option, then R=200 at 100 envs
+    timeout $(( $(left) - 220 )) python3 experiments/bench.py --envs hopper3 --runs 40,200 --num-envs 100 --iters 20 \
       --variant update_unroll=5 --variant fused_adam=true --variant update_unroll=5,fused_adam=true \
       --variant-only-runs 40 --variant-only-num-envs 100 --out "$OUT/bench.json" 2>&1 | quiet | tail -14
-    timeout $(( $(left) - 80 )) python3 experiments/rejax_compare.py --seeds 40 --steps 10000 --num-envs 100 \
+    timeout $(( $(left) - 60 )) python3 experiments/rejax_compare.py --seeds 40 --steps 10000 --num-envs 100 \
       --out "$OUT/rejax.json" 2>&1 | quiet | tail -8
     # XLA:GPU command buffers (CUDA graphs) for while loops and conditionals: fewer kernel launches,
     # same program; the R=40 x 100 base row again, in its own process (XLA_FLAGS is read at start)
