@@ -22,6 +22,7 @@ from typing import Mapping, Optional, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import EngFormatter
 
 __all__ = [
     "return_vs_param",
@@ -178,6 +179,7 @@ def learning_curves(curves: Mapping[str, Curve], *, title: str = "", ylabel: str
             se = np.asarray(se, float)
             ax.fill_between(x, m - se, m + se, color=line.get_color(), alpha=0.2, lw=0)
     ax.set_xlabel("env steps")
+    ax.xaxis.set_major_formatter(EngFormatter(sep=""))
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(alpha=0.3)
@@ -226,6 +228,7 @@ def arm_probabilities(rows: Sequence[Mapping], runs: Sequence[Mapping], arms: Se
             ax.axvline(learning_starts, color="k", ls=":", lw=1)
         ax.set_ylim(-0.02, 1.02)
         ax.set_xlabel("env steps")
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))
         ax.set_ylabel("arm probability")
         ax.set_title(f"seed {r.get('seed', r['index'])}", fontsize=9)
         ax.grid(alpha=0.3)

@@ -3,6 +3,7 @@
 # a time (parallel compile processes made every compile 3-4x slower: BENCHMARKS.md).
 #   bash experiments/device_call_perf.sh bench    # ~9 min: bench before/after the update options, Rejax side by side, command buffers
 #   bash experiments/device_call_perf.sh envstep  # ~9 min: env step cost of hopper, walker2d, humanoidstandup
+#   BUDGET_S=480 bash experiments/device_call_perf.sh owed   # envstep at 1 / 4096 envs, then bench's pair
 #   BUDGET_S=280 bash experiments/device_call_perf.sh ant  # ~4 min: ant3 naive and R=40 x 100 envs
 # JSON lands in $OUT as each row finishes (a cut call keeps what it measured).
 set -u
@@ -28,8 +29,15 @@ case "${1:-bench}" in
   envstep)
     timeout $(( $(left) - 5 )) python3 experiments/env_solver_probe.py --skip-deviation --envs hopper,walker2d,humanoidstandup \
       --scan-steps 10 --repeats 2 --precompile 3 --out "$OUT/env_step.json" 2>&1 | quiet | tail -24 ;;
+  owed)
+    # one call for both issues when only one is to be had: env step cost (1 and 4096 envs), then
+    # the naive row and R=40 x 100 plain and with both update options
+    timeout $(( $(left) - 200 )) python3 experiments/env_solver_probe.py --skip-deviation --envs hopper,walker2d,humanoidstandup \
+      --num-envs 1,4096 --scan-steps 10 --repeats 2 --precompile 3 --out "$OUT/env_step.json" 2>&1 | quiet | tail -10
+    timeout $(( $(left) - 5 )) python3 experiments/bench.py --envs hopper3 --runs 40 --num-envs 100 --iters 20 \
+      --variant update_unroll=5,fused_adam=true --out "$OUT/bench.json" 2>&1 | quiet | tail -6 ;;
   ant)
     timeout $(( $(left) - 5 )) python3 experiments/bench.py --envs ant3 --runs 40 --num-envs 100 --iters 10 \
       --out "$OUT/bench_ant.json" 2>&1 | quiet | tail -6 ;;
-  *) echo "usage: $0 bench|envstep|ant" >&2; exit 2 ;;
+  *) echo "usage: $0 bench|envstep|owed|ant" >&2; exit 2 ;;
 esac

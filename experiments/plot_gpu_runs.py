@@ -7,6 +7,8 @@ Reads each run folder's metrics.jsonl / runs.json / config.json (the files
   learning_curves.png   training return of every run folder (mean and s.e. over seeds)
   arm_probs.png         AutoExpectRL's arm probabilities (for folders with algo=auto)
   fast_vs_xml.png       the fast solver setting against the XML's, where both folders exist
+  eval_curves.png       the deterministic nominal return of eval_every (evals.jsonl), with the
+                        final `expectjax.evaluate` result (eval.csv) at the last step, where present
   summary.md            one row per folder: config, steps reached, return at the end, wall time
 """
 
@@ -35,6 +37,19 @@ def read_folder(p: Path):
     return rows, json.loads((p / "runs.json").read_text()), json.loads((p / "config.json").read_text())
 
 
+def read_evals(p: Path, steps: int) -> list:
+    """evals.jsonl rows plus the final evaluation (eval.csv's mean_return) as rows at ``steps``."""
+    rows = []
+    if (p / "evals.jsonl").is_file():
+        rows = [json.loads(x) for x in (p / "evals.jsonl").read_text().splitlines() if x.strip()]
+    if (p / "eval.csv").is_file():
+        import csv
+
+        with open(p / "eval.csv") as f:
+            rows += [{"step": steps, "nominal": float(r["mean_return"])} for r in csv.DictReader(f) if r.get("mean_return")]
+    return [r for r in rows if r.get("nominal") is not None]
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     root = Path(argv[0] if argv else "experiments/results/h100_20261212_s2")
@@ -42,7 +57,7 @@ def main(argv=None) -> int:
     if not folders:
         print(f"no run folders (with metrics.jsonl) under {root}", file=sys.stderr)
         return 2
-    curves, table, reached = {}, [], {}
+    curves, table, reached, evals = {}, [], {}, {}
     for p in folders:
         rows, runs, cfg = read_folder(p)
         label = LABELS.get(p.name, p.name)
@@ -53,6 +68,9 @@ def main(argv=None) -> int:
         table.append((p.name, cfg["env"], cfg["algo"], cfg.get("dr"), len(runs), cfg["steps"], last,
                       ", ".join(f"{x:.0f}" for x in final), summary.get("wall_s", "cut"),
                       summary.get("env_steps_per_s_total", "-")))
+        ev = read_evals(p, cfg["steps"])
+        if ev:
+            evals[label] = plots.curves_from_metrics(ev, key="nominal", group=lambda r: "all")["all"]
         if cfg["algo"] == "auto":
             plots.arm_probabilities(rows, runs, cfg["arms"], learning_starts=cfg["learning_starts"],
                                     title=f"AutoExpectRL on {cfg['env']}: arm probabilities (eta={cfg['eta']:g})",
@@ -64,6 +82,9 @@ def main(argv=None) -> int:
         pair = {k: v for k, v in curves.items() if k in (LABELS["learn_expectrl"], LABELS["learn_xml"])}
         pair = {k: tuple(a[x <= reach] for a in (x, m, se)) for k, (x, m, se) in pair.items()}
         plots.learning_curves(pair, title=f"solver settings, equal env steps (to {reach:,})", path=root / "fast_vs_xml.png")
+    if evals:
+        plots.learning_curves(evals, title=f"{title}: deterministic nominal return", ylabel="nominal return",
+                              path=root / "eval_curves.png")
     head = "| folder | env | algo | dr | runs | steps asked | steps reached | return per run at the end | wall s | env steps/s total |"
     lines = [head, "|---" * (head.count("|") - 1) + "|"]
     lines += ["| " + " | ".join(str(x) for x in row) + " |" for row in table]
