@@ -5,7 +5,9 @@
 #   bash experiments/device_call_perf.sh envstep  # ~9 min: env step cost of hopper, walker2d, humanoidstandup
 #   BUDGET_S=480 bash experiments/device_call_perf.sh owed   # envstep at 1 / 4096 envs, then bench's pair
 #   BUDGET_S=280 bash experiments/device_call_perf.sh ant  # ~4 min: ant3 naive and R=40 x 100 envs
-# JSON lands in $OUT as each row finishes (a cut call keeps what it measured).
+# JSON lands in $OUT as each row finishes (a cut call keeps what it measured). No --precompile:
+# on 2026-12-12 (H200) 3 workers did not finish 12 env-step programs in 250 s, so nothing was
+# timed, and the workers outlived the timeout and slowed the next phase (now they die with it).
 set -u
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1
@@ -28,12 +30,12 @@ case "${1:-bench}" in
       --out "$OUT/bench_cmdbuf.json" 2>&1 | quiet | tail -4 ;;
   envstep)
     timeout $(( $(left) - 5 )) python3 experiments/env_solver_probe.py --skip-deviation --envs hopper,walker2d,humanoidstandup \
-      --scan-steps 10 --repeats 2 --precompile 3 --out "$OUT/env_step.json" 2>&1 | quiet | tail -24 ;;
+      --scan-steps 10 --repeats 2 --out "$OUT/env_step.json" 2>&1 | quiet | tail -24 ;;
   owed)
     # one call for both issues when only one is to be had: env step cost (1 and 4096 envs), then
     # the naive row and R=40 x 100 plain and with both update options
     timeout $(( $(left) - 200 )) python3 experiments/env_solver_probe.py --skip-deviation --envs hopper,walker2d,humanoidstandup \
-      --num-envs 1,4096 --scan-steps 10 --repeats 2 --precompile 3 --out "$OUT/env_step.json" 2>&1 | quiet | tail -10
+      --num-envs 1,4096 --scan-steps 10 --repeats 2 --out "$OUT/env_step.json" 2>&1 | quiet | tail -10
     timeout $(( $(left) - 5 )) python3 experiments/bench.py --envs hopper3 --runs 40 --num-envs 100 --iters 20 \
       --variant update_unroll=5,fused_adam=true --out "$OUT/bench.json" 2>&1 | quiet | tail -6 ;;
   ant)

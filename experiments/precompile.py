@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -48,19 +49,32 @@ def drop_option(argv, name: str) -> list:
 def run_workers(script: str, argv, n_jobs: int, workers: int) -> tuple[list, float]:
     """Runs ``script *argv --compile-only --only i`` for i < n_jobs, ``workers`` at a time.
     Returns the JSON rows the workers printed (an error row for a worker that printed none)
-    and the wall time."""
+    and the wall time. If this process is stopped (SIGTERM, e.g. by ``timeout``, or Ctrl-C),
+    its workers are killed with it: left running, they would keep compiling and slow down
+    whatever the device runs next."""
     argv = drop_option(argv, "--precompile")
     t0, todo, procs, rows = time.perf_counter(), list(range(n_jobs)), [], []
-    while todo or procs:
-        while todo and len(procs) < max(1, workers):
-            cmd = [sys.executable, os.path.abspath(script), *argv, "--compile-only", "--only", str(todo.pop(0))]
-            procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
-        time.sleep(0.5)
-        for pr in [p for p in procs if p.poll() is not None]:
-            procs.remove(pr)
-            out, err = pr.communicate()
-            lines = [ln for ln in out.splitlines() if ln.startswith("{")]
-            rows += [json.loads(ln) for ln in lines] or [{"kind": "compile", "error": f"worker exit {pr.returncode}: {err[-300:]}"}]
+
+    def on_term(signum, frame):
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        while todo or procs:
+            while todo and len(procs) < max(1, workers):
+                cmd = [sys.executable, os.path.abspath(script), *argv, "--compile-only", "--only", str(todo.pop(0))]
+                procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+            time.sleep(0.5)
+            for pr in [p for p in procs if p.poll() is not None]:
+                procs.remove(pr)
+                out, err = pr.communicate()
+                lines = [ln for ln in out.splitlines() if ln.startswith("{")]
+                rows += [json.loads(ln) for ln in lines] or [{"kind": "compile", "error": f"worker exit {pr.returncode}: {err[-300:]}"}]
+    finally:
+        for pr in procs:
+            pr.kill()
+            pr.wait()
+        signal.signal(signal.SIGTERM, previous)
     return rows, round(time.perf_counter() - t0, 1)
 
 

@@ -170,3 +170,44 @@ def test_precompile_worker_argv_and_bench_variants():
 
     with pytest.raises(ConfigError):
         bench._parse_variant("update_unroll=0")  # validated like the command line
+
+
+def test_precompile_workers_die_with_their_parent(tmp_path):
+    """A parent stopped by SIGTERM (``timeout``) kills its compile workers: left running, they
+    kept compiling and slowed the next GPU phase of a device call 3x (BENCHMARKS.md)."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    worker = tmp_path / "worker.py"  # stands in for a script run as --compile-only --only I
+    worker.write_text(
+        "import os, sys, time\n"
+        f"open(os.path.join({str(tmp_path)!r}, 'pid%s' % sys.argv[-1]), 'w').write(str(os.getpid()))\n"
+        "time.sleep(120)\n"
+    )
+    parent = subprocess.Popen(
+        [sys.executable, "-c", f"from experiments import precompile; precompile.run_workers({str(worker)!r}, [], 4, 2)"],
+        cwd=REPO,
+    )
+    pid_files = [tmp_path / "pid0", tmp_path / "pid1"]
+    deadline = time.time() + 60
+    while not all(p.exists() and p.read_text() for p in pid_files) and time.time() < deadline:
+        time.sleep(0.2)
+    pids = [int(p.read_text()) for p in pid_files]
+    parent.send_signal(signal.SIGTERM)
+    rc = parent.wait(timeout=30)
+
+    def alive(pid):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+
+    deadline = time.time() + 10
+    while any(alive(p) for p in pids) and time.time() < deadline:
+        time.sleep(0.2)
+    assert not any(alive(p) for p in pids), "compile workers outlived their parent"
+    assert rc == 128 + signal.SIGTERM
+    assert not (tmp_path / "pid2").exists()  # and no new worker started after the signal
