@@ -64,6 +64,12 @@ def _finish(fig: Figure, path) -> Figure:
     return fig
 
 
+def _steps_axis(ax):
+    """The x axis of a curve over training: "env steps", ticks as 50k, 1M."""
+    ax.set_xlabel("env steps")
+    ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+
+
 def _band(ax, x, m, se, label):
     x, m = np.asarray(x, float), np.asarray(m, float)
     line = ax.plot(x, m, marker="o", ms=3, label=label)[0]
@@ -178,8 +184,7 @@ def learning_curves(curves: Mapping[str, Curve], *, title: str = "", ylabel: str
         if se is not None:
             se = np.asarray(se, float)
             ax.fill_between(x, m - se, m + se, color=line.get_color(), alpha=0.2, lw=0)
-    ax.set_xlabel("env steps")
-    ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+    _steps_axis(ax)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(alpha=0.3)
@@ -227,8 +232,7 @@ def arm_probabilities(rows: Sequence[Mapping], runs: Sequence[Mapping], arms: Se
         if learning_starts is not None:
             ax.axvline(learning_starts, color="k", ls=":", lw=1)
         ax.set_ylim(-0.02, 1.02)
-        ax.set_xlabel("env steps")
-        ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+        _steps_axis(ax)
         ax.set_ylabel("arm probability")
         ax.set_title(f"seed {r.get('seed', r['index'])}", fontsize=9)
         ax.grid(alpha=0.3)

@@ -14,32 +14,32 @@ export PYTHONUNBUFFERED=1
 START=$SECONDS; DEADLINE=$((START + ${BUDGET_S:-560}))
 left() { echo $((DEADLINE - SECONDS)); }
 quiet() { grep -v -i -E "warp|deprecat|warnings.warn|UserWarning|copier|^\s*$"; }
+# run RESERVE_S TAIL_LINES SCRIPT ARGS...: SCRIPT under a limit that leaves RESERVE_S of the budget
+# to the phases after it, its output filtered to the last TAIL_LINES lines
+run() { local reserve=$1 lines=$2 script=$3; shift 3
+  timeout $(( $(left) - reserve )) python3 "experiments/$script" "$@" 2>&1 | quiet | tail -"$lines"; }
+ENVSTEP=(env_solver_probe.py --skip-deviation --envs hopper,walker2d,humanoidstandup --scan-steps 10 --repeats 2
+         --out "$OUT/env_step.json")
+HOPPER40=(bench.py --envs hopper3 --runs 40 --num-envs 100 --iters 20)
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
 case "${1:-bench}" in
   bench)
     # naive, then (R=40, num_envs=100) plain and with each option, then R=200 at 100 envs
-    timeout $(( $(left) - 220 )) python3 experiments/bench.py --envs hopper3 --runs 40,200 --num-envs 100 --iters 20 \
-      --variant update_unroll=5 --variant fused_adam=true --variant update_unroll=5,fused_adam=true \
-      --variant-only-runs 40 --variant-only-num-envs 100 --out "$OUT/bench.json" 2>&1 | quiet | tail -14
-    timeout $(( $(left) - 60 )) python3 experiments/rejax_compare.py --seeds 40 --steps 10000 --num-envs 100 \
-      --out "$OUT/rejax.json" 2>&1 | quiet | tail -8
+    run 220 14 "${HOPPER40[@]}" --runs 40,200 --variant update_unroll=5 --variant fused_adam=true \
+      --variant update_unroll=5,fused_adam=true --variant-only-runs 40 --variant-only-num-envs 100 --out "$OUT/bench.json"
+    run 60 8 rejax_compare.py --seeds 40 --steps 10000 --num-envs 100 --out "$OUT/rejax.json"
     # XLA:GPU command buffers (CUDA graphs) for while loops and conditionals: fewer kernel launches,
     # same program; the R=40 x 100 base row again, in its own process (XLA_FLAGS is read at start)
-    XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" timeout $(( $(left) - 5 )) \
-      python3 experiments/bench.py --envs hopper3 --runs 40 --num-envs 100 --iters 20 --skip-naive \
-      --out "$OUT/bench_cmdbuf.json" 2>&1 | quiet | tail -4 ;;
+    XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" \
+      run 5 4 "${HOPPER40[@]}" --skip-naive --out "$OUT/bench_cmdbuf.json" ;;
   envstep)
-    timeout $(( $(left) - 5 )) python3 experiments/env_solver_probe.py --skip-deviation --envs hopper,walker2d,humanoidstandup \
-      --scan-steps 10 --repeats 2 --out "$OUT/env_step.json" 2>&1 | quiet | tail -24 ;;
+    run 5 24 "${ENVSTEP[@]}" ;;
   owed)
     # one call for both issues when only one is to be had: env step cost (1 and 4096 envs), then
     # the naive row and R=40 x 100 plain and with both update options
-    timeout $(( $(left) - 200 )) python3 experiments/env_solver_probe.py --skip-deviation --envs hopper,walker2d,humanoidstandup \
-      --num-envs 1,4096 --scan-steps 10 --repeats 2 --out "$OUT/env_step.json" 2>&1 | quiet | tail -10
-    timeout $(( $(left) - 5 )) python3 experiments/bench.py --envs hopper3 --runs 40 --num-envs 100 --iters 20 \
-      --variant update_unroll=5,fused_adam=true --out "$OUT/bench.json" 2>&1 | quiet | tail -6 ;;
+    run 200 10 "${ENVSTEP[@]}" --num-envs 1,4096
+    run 5 6 "${HOPPER40[@]}" --variant update_unroll=5,fused_adam=true --out "$OUT/bench.json" ;;
   ant)
-    timeout $(( $(left) - 5 )) python3 experiments/bench.py --envs ant3 --runs 40 --num-envs 100 --iters 10 \
-      --out "$OUT/bench_ant.json" 2>&1 | quiet | tail -6 ;;
+    run 5 6 bench.py --envs ant3 --runs 40 --num-envs 100 --iters 10 --out "$OUT/bench_ant.json" ;;
   *) echo "usage: $0 bench|envstep|owed|ant" >&2; exit 2 ;;
 esac

@@ -14,6 +14,7 @@ Reads each run folder's metrics.jsonl / runs.json / config.json (the files
 
 from __future__ import annotations
 
+import csv
 import json
 import sys
 from pathlib import Path
@@ -43,8 +44,6 @@ def read_evals(p: Path, steps: int) -> list:
     if (p / "evals.jsonl").is_file():
         rows = [json.loads(x) for x in (p / "evals.jsonl").read_text().splitlines() if x.strip()]
     if (p / "eval.csv").is_file():
-        import csv
-
         with open(p / "eval.csv") as f:
             rows += [{"step": steps, "nominal": float(r["mean_return"])} for r in csv.DictReader(f) if r.get("mean_return")]
     return [r for r in rows if r.get("nominal") is not None]

@@ -14,6 +14,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 
 CACHE_ENV = {
@@ -63,17 +64,24 @@ def run_workers(script: str, argv, n_jobs: int, workers: int) -> tuple[list, flo
         while todo or procs:
             while todo and len(procs) < max(1, workers):
                 cmd = [sys.executable, os.path.abspath(script), *argv, "--compile-only", "--only", str(todo.pop(0))]
-                procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+                # output to files, not pipes: a worker's XLA warnings can outgrow a pipe's buffer,
+                # and a worker blocked on a full pipe never exits
+                out, err = tempfile.TemporaryFile("w+"), tempfile.TemporaryFile("w+")
+                procs.append((subprocess.Popen(cmd, stdout=out, stderr=err, text=True), out, err))
             time.sleep(0.5)
-            for pr in [p for p in procs if p.poll() is not None]:
-                procs.remove(pr)
-                out, err = pr.communicate()
-                lines = [ln for ln in out.splitlines() if ln.startswith("{")]
-                rows += [json.loads(ln) for ln in lines] or [{"kind": "compile", "error": f"worker exit {pr.returncode}: {err[-300:]}"}]
+            for job in [j for j in procs if j[0].poll() is not None]:
+                procs.remove(job)
+                pr, out, err = job
+                out.seek(0), err.seek(0)
+                lines = [ln for ln in out.read().splitlines() if ln.startswith("{")]
+                rows += [json.loads(ln) for ln in lines] or [
+                    {"kind": "compile", "error": f"worker exit {pr.returncode}: {err.read()[-300:]}"}]
+                out.close(), err.close()
     finally:
-        for pr in procs:
+        for pr, out, err in procs:
             pr.kill()
             pr.wait()
+            out.close(), err.close()
         signal.signal(signal.SIGTERM, previous)
     return rows, round(time.perf_counter() - t0, 1)
 

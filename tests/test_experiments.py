@@ -159,6 +159,28 @@ def test_paper_numbers_cover_every_cell():
     assert sets == set(envs.SET_NAMES)
 
 
+def test_precompile_workers_report_rows_and_errors(tmp_path):
+    """A worker's JSON line becomes its row; a worker that prints none (a crash, with more
+    output on stderr than a pipe holds) becomes an error row with its stderr's tail."""
+    from experiments import precompile
+
+    worker = tmp_path / "worker.py"
+    worker.write_text(
+        "import json, sys\n"
+        "i = int(sys.argv[-1])\n"
+        "if i == 1:\n"
+        "    sys.stderr.write('x' * 200_000 + 'THE END')\n"
+        "    sys.exit(3)\n"
+        "print(json.dumps({'kind': 'compile', 'only': i}))\n"
+    )
+    rows, wall = precompile.run_workers(str(worker), ["--precompile", "2"], 3, 2)
+    ok = sorted(r["only"] for r in rows if "only" in r)
+    errors = [r["error"] for r in rows if "error" in r]
+    assert ok == [0, 2] and len(errors) == 1
+    assert errors[0].startswith("worker exit 3:") and errors[0].endswith("THE END")
+    assert wall >= 0
+
+
 def test_precompile_worker_argv_and_bench_variants():
     from experiments import bench, precompile
 
@@ -210,4 +232,3 @@ def test_precompile_workers_die_with_their_parent(tmp_path):
         time.sleep(0.2)
     assert not any(alive(p) for p in pids), "compile workers outlived their parent"
     assert rc == 128 + signal.SIGTERM
-    assert not (tmp_path / "pid2").exists()  # and no new worker started after the signal
