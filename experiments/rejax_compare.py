@@ -93,8 +93,22 @@ def time_ours(env, seeds: int, steps: int, num_envs: int, hidden, compile_only: 
             "last_chunk_return_mean": float(np.nanmean(np.asarray(m["return"])))}
 
 
-def time_rejax(seeds: int, steps: int, hidden, compile_only: bool = False) -> dict:
+def _import_rejax_td3():
+    """rejax's TD3, importable on a machine without seaborn: gymnax 0.0.9 imports it at package
+    import for its Pong renderer, which TD3 on a Brax env never uses; where seaborn is missing,
+    an empty module stands in (six, which tfp needs for real, is carried as a wheel)."""
+    import importlib.util
+    import types
+
+    if "seaborn" not in sys.modules and importlib.util.find_spec("seaborn") is None:
+        sys.modules["seaborn"] = types.ModuleType("seaborn")
     from rejax import TD3
+
+    return TD3
+
+
+def time_rejax(seeds: int, steps: int, hidden, compile_only: bool = False) -> dict:
+    TD3 = _import_rejax_td3()
 
     # Rejax's TD3 fixes its networks at 64 x 64 (swish); UTD 1: one env, one gradient step per step
     algo = TD3.create(env="brax/hopper", total_timesteps=steps, eval_freq=steps, skip_initial_evaluation=True,
