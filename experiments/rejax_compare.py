@@ -117,21 +117,25 @@ def time_rejax(seeds: int, steps: int, hidden, compile_only: bool = False) -> di
                       num_envs=1, num_epochs=1, fill_buffer=1000, buffer_size=300_000, batch_size=100,
                       learning_rate=3e-4, exploration_noise=0.1, policy_delay=2)
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
-    train = jax.jit(jax.vmap(algo.train))
+    # Timed: training only. Rejax evaluates inside train() (128 episodes of up to 1000 sequential
+    # steps per eval_freq); ours evaluates outside its timed chunks, so Rejax's callback is a
+    # no-op in the timed program and its own evaluation runs once afterwards, untimed.
+    timed = algo.replace(eval_callback=lambda a, ts, rng: jnp.zeros(()))
+    train = jax.jit(jax.vmap(timed.train))
     t0 = time.perf_counter()
     compiled = train.lower(keys).compile()
     compile_s = time.perf_counter() - t0
     if compile_only:
         return {"compile_s": round(compile_s, 1)}
     t0 = time.perf_counter()
-    ts, ev = compiled(keys)
+    ts, _ = compiled(keys)
     jax.block_until_ready(ts)
     dt = time.perf_counter() - t0
-    ret = np.asarray(ev[1]) if isinstance(ev, (tuple, list)) else np.asarray(jax.tree_util.tree_leaves(ev)[-1])
+    _, returns = jax.jit(jax.vmap(lambda t, k: algo.eval_callback(algo, t, k)))(ts, keys)  # (lengths, returns)
     return {"engine": "rejax td3", "num_envs": 1, "seeds": seeds, "steps": steps, "hidden": [64, 64],
             "compile_s (cache load if precompiled)": round(compile_s, 1),
-            "time_s (incl. its one final 128-episode evaluation)": round(dt, 2), "env_steps_per_s_total": seeds * steps / dt,
-            "final_eval_return_mean": float(ret.mean())}
+            "time_s (training only)": round(dt, 2), "env_steps_per_s_total": seeds * steps / dt,
+            "final_eval_return_mean (128 episodes, rejax's evaluate)": float(np.asarray(returns).mean())}
 
 
 def main(argv=None) -> int:
