@@ -5,6 +5,8 @@
 #   bash experiments/device_call_perf.sh envstep  # ~9 min: env step cost of hopper, walker2d, humanoidstandup
 #   BUDGET_S=480 bash experiments/device_call_perf.sh owed   # envstep at 1 / 4096 envs, then bench's pair
 #   BUDGET_S=280 bash experiments/device_call_perf.sh ant  # ~4 min: ant3 naive and R=40 x 100 envs
+#   BUDGET_S=280 bash experiments/device_call_perf.sh envstep --envs hopper,walker2d  # extra arguments go to the phase's
+#                                                     # first script (argparse keeps an option's last value)
 # JSON lands in $OUT as each row finishes (a cut call keeps what it measured). No --precompile:
 # on 2026-12-12 (H200) 3 workers did not finish 12 env-step programs in 250 s, so nothing was
 # timed, and the workers outlived the timeout and slowed the next phase (now they die with it).
@@ -22,24 +24,25 @@ ENVSTEP=(env_solver_probe.py --skip-deviation --envs hopper,walker2d,humanoidsta
          --out "$OUT/env_step.json")
 HOPPER40=(bench.py --envs hopper3 --runs 40 --num-envs 100 --iters 20)
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
-case "${1:-bench}" in
+PHASE=${1:-bench}; shift $(( $# > 0 ? 1 : 0 ))
+case "$PHASE" in
   bench)
     # naive, then (R=40, num_envs=100) plain and with each option, then R=200 at 100 envs
     run 220 14 "${HOPPER40[@]}" --runs 40,200 --variant update_unroll=5 --variant fused_adam=true \
-      --variant update_unroll=5,fused_adam=true --variant-only-runs 40 --variant-only-num-envs 100 --out "$OUT/bench.json"
+      --variant update_unroll=5,fused_adam=true --variant-only-runs 40 --variant-only-num-envs 100 --out "$OUT/bench.json" "$@"
     run 60 8 rejax_compare.py --seeds 40 --steps 10000 --num-envs 100 --out "$OUT/rejax.json"
     # XLA:GPU command buffers (CUDA graphs) for while loops and conditionals: fewer kernel launches,
     # same program; the R=40 x 100 base row again, in its own process (XLA_FLAGS is read at start)
     XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" \
       run 5 4 "${HOPPER40[@]}" --skip-naive --out "$OUT/bench_cmdbuf.json" ;;
   envstep)
-    run 5 24 "${ENVSTEP[@]}" ;;
+    run 5 24 "${ENVSTEP[@]}" "$@" ;;
   owed)
     # one call for both issues when only one is to be had: env step cost (1 and 4096 envs), then
     # the naive row and R=40 x 100 plain and with both update options
-    run 200 10 "${ENVSTEP[@]}" --num-envs 1,4096
+    run 200 10 "${ENVSTEP[@]}" --num-envs 1,4096 "$@"
     run 5 6 "${HOPPER40[@]}" --variant update_unroll=5,fused_adam=true --out "$OUT/bench.json" ;;
   ant)
-    run 5 6 bench.py --envs ant3 --runs 40 --num-envs 100 --iters 10 --out "$OUT/bench_ant.json" ;;
+    run 5 6 bench.py --envs ant3 --runs 40 --num-envs 100 --iters 10 --out "$OUT/bench_ant.json" "$@" ;;
   *) echo "usage: $0 bench|envstep|owed|ant" >&2; exit 2 ;;
 esac
