@@ -16,8 +16,10 @@ ROOT = Path(__file__).resolve().parents[1]
 # the 2-core CI machine (jax 0.10.2: 4 of 4 runs at batch 400, also at 128; batch 16 passes); a
 # machine with many cores may not hang either way.
 REPRO = """
+import os
 import expectjax
 import jax, jax.numpy as jnp
+print("XLA_FLAGS", os.environ.get("XLA_FLAGS"))
 n, d = 400, 23
 @jax.jit
 def f(a, b, r):
@@ -40,12 +42,13 @@ print("finished", bool(jnp.isfinite(out[0]).all()))
 
 def test_batched_cholesky_pair_finishes_after_import_expectjax():
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "EXPECTJAX_NO_XLA_FLAGS")}
-    env.update(JAX_PLATFORMS="cpu", PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")])))
-    try:
+    env["JAX_PLATFORMS"] = "cpu"
+    try:  # python -c puts its working directory, the repository, on sys.path
         r = subprocess.run([sys.executable, "-c", REPRO], env=env, cwd=ROOT, capture_output=True, text=True, timeout=150)
     except subprocess.TimeoutExpired:
         pytest.fail("two batched Cholesky solves did not finish in 150 s: the XLA:CPU deadlock is back")
     assert r.returncode == 0, r.stderr[-2000:]
+    assert f"XLA_FLAGS {xla_flags.FLAG}" in r.stdout  # the import set it (where the hang does not reproduce too)
     assert "finished True" in r.stdout
 
 
@@ -78,4 +81,4 @@ def test_apply_skips_an_unknown_flag_and_warns_when_jax_already_started(monkeypa
 
 def test_this_jaxlib_knows_the_flag_and_not_a_made_up_one():
     assert xla_flags.jaxlib_knows()
-    assert not xla_flags.jaxlib_knows("xla_cpu_no_such_flag_" + "x" * 12)
+    assert not xla_flags.jaxlib_knows("xla_cpu_no_such_flag_anywhere")
