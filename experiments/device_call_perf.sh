@@ -5,6 +5,7 @@
 #   bash experiments/device_call_perf.sh envstep  # ~9 min: env step cost of hopper, walker2d, humanoidstandup
 #   BUDGET_S=480 bash experiments/device_call_perf.sh owed   # envstep at 1 / 4096 envs, then bench's pair
 #   BUDGET_S=280 bash experiments/device_call_perf.sh ant  # ~4 min: ant3 naive and R=40 x 100 envs
+#   BUDGET_S=280 bash experiments/device_call_perf.sh update  # ~4 min: the update alone, R x options, then command buffers
 #   BUDGET_S=280 bash experiments/device_call_perf.sh envstep --envs hopper,walker2d  # extra arguments go to the phase's
 #                                                     # first script (argparse keeps an option's last value)
 # JSON lands in $OUT as each row finishes (a cut call keeps what it measured). No --precompile:
@@ -42,7 +43,15 @@ case "$PHASE" in
     # the naive row and R=40 x 100 plain and with both update options
     run 200 10 "${ENVSTEP[@]}" --num-envs 1,4096 "$@"
     run 5 6 "${HOPPER40[@]}" --variant update_unroll=5,fused_adam=true --out "$OUT/bench.json" ;;
+  update)
+    # the learning half of an iteration alone (compiles in seconds: no MJX in the timed program)
+    UPD=(update_probe.py --runs 1,40,200 --variant base --variant update_unroll=5 --variant fused_adam=true
+         --variant update_unroll=5,fused_adam=true)
+    run 70 16 "${UPD[@]}" --out "$OUT/update.json" "$@"
+    XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" \
+      run 5 8 update_probe.py --runs 40,200 --variant base --variant update_unroll=5,fused_adam=true --label cmdbuf \
+      --out "$OUT/update_cmdbuf.json" ;;
   ant)
     run 5 6 bench.py --envs ant3 --runs 40 --num-envs 100 --iters 10 --out "$OUT/bench_ant.json" "$@" ;;
-  *) echo "usage: $0 bench|envstep|owed|ant" >&2; exit 2 ;;
+  *) echo "usage: $0 bench|envstep|owed|ant|update" >&2; exit 2 ;;
 esac
