@@ -344,3 +344,16 @@ def test_state_is_a_brax_state_with_mjx_data():
     state = ce.reset(jax.random.PRNGKey(0), ce.omega())
     assert isinstance(state, State) and isinstance(state.pipeline_state, mjx.Data)
     assert dataclasses.is_dataclass(ce.env.uset)
+
+
+def test_mujoco_mjx_version_pairs():
+    """mujoco 4.1 with mujoco-mjx 3.17 fails deep in put_model (no geom_solmix): caught at
+    import with a message naming the fix; the tested pairs and an unknown mjx pass."""
+    from expectjax.envs.mjx_compat import check_versions
+
+    for good in (("4.0.1", "3.17.0"), ("4.1.0", "4.1.0"), ("3.3.7", "3.3.7"), ("4.1.0", None), ("4.2.0.dev1", "4.2.0")):
+        check_versions(*good)
+    with pytest.raises(ImportError, match=r"mujoco 4\.1\.0 needs mujoco-mjx >= 4\.1.*found mujoco-mjx 3\.17\.0"):
+        check_versions("4.1.0", "3.17.0")
+    with pytest.raises(ImportError, match="mujoco<4.1"):
+        check_versions("4.1.0rc1", "3.16.0")

@@ -41,7 +41,38 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["c_compatible_collisions", "plane_capsule_c", "PATCH_AVAILABLE", "CComFrame"]
+__all__ = ["c_compatible_collisions", "plane_capsule_c", "PATCH_AVAILABLE", "CComFrame", "check_versions"]
+
+
+def _release(version: str) -> tuple[int, int]:
+    parts = (version.split(".") + ["0"])[:2]
+    return tuple(int("".join(ch for ch in p if ch.isdigit()) or 0) for p in parts)
+
+
+def check_versions(mujoco_version: str, mjx_version: str | None) -> None:
+    """Fails with a readable message on a MuJoCo / MJX pair that cannot load a model.
+
+    ``mujoco-mjx`` 3.17 pairs with ``mujoco`` 4.0 (the device machine's pair); ``mujoco`` 4.1
+    added model fields (``geom_solmix``, ...) that only ``mujoco-mjx`` >= 4.1 reads, so the
+    pair (4.1, 3.17) fails deep inside ``mjx.put_model`` with an AttributeError. pip's resolver
+    picks a good pair on a fresh install; an upgrade of one package alone does not.
+    """
+    if mjx_version is None:
+        return
+    if _release(mujoco_version) >= (4, 1) and _release(mjx_version) < (4, 1):
+        raise ImportError(
+            f"expectjax.envs: mujoco {mujoco_version} needs mujoco-mjx >= 4.1, found mujoco-mjx {mjx_version}; "
+            "run `pip install -U 'mujoco-mjx>=4.1'` or `pip install 'mujoco<4.1'` (tested pairs: mujoco 4.0.1 with "
+            "mujoco-mjx 3.17.0, mujoco 4.1.0 with mujoco-mjx 4.1.0)")
+
+
+def _installed_mjx() -> str | None:
+    from importlib import metadata
+
+    try:
+        return metadata.version("mujoco-mjx")
+    except metadata.PackageNotFoundError:  # mjx vendored in mujoco itself, or a source tree
+        return None
 
 try:  # private MJX internals (mujoco-mjx 3.x)
     from mujoco.mjx._src import collision_driver as _driver
