@@ -82,11 +82,14 @@ def probe(env_name: str, runs: int, hidden, extra: dict, repeats: int) -> dict:
         times.append(time.perf_counter() - t0)
     dt = sorted(times)[len(times) // 2]  # median call
     n_params = sum(x.size for x in jax.tree_util.tree_leaves((state.actor, state.critic))) // runs
-    # per gradient step and run, float32: critic params + grads + 2 moments (read+write) + target
-    # read; the actor's share every policy_delay steps. A floor, not a model.
+    # float32 bytes per gradient step and run. Every critic step: Adam reads and writes the
+    # critic's parameters, gradients and two moments (8 passes) and the targets read both target
+    # networks once; every policy_delay-th step adds the actor's 8 passes and the Polyak update
+    # of both targets (read online, read target, write target). Activations and the replay
+    # gather are left out: a floor, not a model.
     n_critic = sum(x.size for x in jax.tree_util.tree_leaves(state.critic)) // runs
     n_actor = n_params - n_critic
-    bytes_step = 4 * (n_critic * 7 + (n_actor * 7 + 2 * (n_actor + n_critic) * 3) / c.policy_delay)
+    bytes_step = 4 * (8 * n_critic + (n_critic + n_actor) + (8 * n_actor + 3 * (n_actor + n_critic)) / c.policy_delay)
     try:
         peak = jax.local_devices()[0].memory_stats().get("peak_bytes_in_use")
     except Exception:
