@@ -86,6 +86,7 @@ class Trainer:
     chunk: Callable  # (state, it0, n_iters) -> (state, metrics dict)
     iteration: Callable  # (state, it) -> (state, Metrics)
     collect_step: Callable  # (state, (key, random_phase)) -> (state, (transition, return_sum, n_done)): one batched env step
+    learn: Callable  # (state, key) -> (state, (critic_loss, actor_loss, q) means): an iteration's gradient steps
     update_group: Callable  # (state, key) -> (state, (critic_loss, actor_loss, q)) : one delay cycle
     targets: Callable  # (state, r, next_obs, term, key) -> (B, n_heads) TD targets
     critic_step: Callable  # (state, batch, key) -> (state, (loss, q))
@@ -336,6 +337,7 @@ def make_train(config: Config, env) -> Trainer:
         chunk=chunk,
         iteration=iteration,
         collect_step=env_step,
+        learn=learn,
         update_group=update_group,
         targets=targets,
         critic_step=critic_step,

@@ -7,8 +7,8 @@
 Each row builds the learner of ``bench.py`` (ExpectRL, hopper3's observation and action sizes,
 paper hyperparameters: batch 100, policy delay 2, [400, 300]) for R runs, fills every run's
 replay buffer with random transitions, and times one jitted program that is exactly the
-learning half of a training iteration: ``vmap`` over runs of a scan of gradient_steps /
-policy_delay delay cycles (``Trainer.update_group``), state donated. It compiles in seconds (no
+learning half of a training iteration: ``vmap`` over runs of ``Trainer.learn`` (the scan of
+gradient_steps / policy_delay delay cycles that training runs), state donated. It compiles in seconds (no
 MJX), so one device call can time many variants; training's ``ms / iteration`` minus this is
 the collection's share. The memory-traffic floor printed beside each row counts, per run and
 gradient step, the parameter, gradient, Adam-moment and target bytes that must move
@@ -25,12 +25,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-
-def _parse_variant(text: str) -> dict:
-    from experiments.bench import _parse_variant as parse
-
-    return parse(text)
+from experiments.bench import _parse_variant, _peak_bytes  # noqa: E402  (neither imports jax at import)
 
 
 def probe(env_name: str, runs: int, hidden, extra: dict, repeats: int) -> dict:
@@ -45,7 +40,6 @@ def probe(env_name: str, runs: int, hidden, extra: dict, repeats: int) -> dict:
                         hidden=hidden, progress=False, tensorboard=False, **extra)
     env = make_env(c)
     tr = make_train(c, env)
-    n_groups = c.gradient_steps // c.policy_delay
     keys = jnp.stack([jax.random.key(s) for s in range(runs)])
     alphas = jnp.full((runs,), 0.3, jnp.float32)
 
@@ -58,10 +52,9 @@ def probe(env_name: str, runs: int, hidden, extra: dict, repeats: int) -> dict:
             rew=jax.random.normal(ks[2], r.rew.shape), next_obs=jax.random.normal(ks[3], r.next_obs.shape),
             size=jnp.full((), cap, jnp.int32)))
 
-    def learn(ts, key):
-        ts, (closs, aloss, q) = jax.lax.scan(tr.update_group, ts, jax.random.split(key, n_groups),
-                                             unroll=max(1, min(c.update_unroll, n_groups)))
-        return ts, jnp.mean(closs)
+    def learn(ts, key):  # training's own learning half (Trainer.learn), the critic loss kept
+        ts, (closs, _, _) = tr.learn(ts, key)
+        return ts, closs
 
     t0 = time.perf_counter()
     init = jax.jit(jax.vmap(lambda k, a: fill(tr.init(k, a), jax.random.fold_in(k, 1))))
@@ -81,26 +74,20 @@ def probe(env_name: str, runs: int, hidden, extra: dict, repeats: int) -> dict:
         jax.block_until_ready(loss)
         times.append(time.perf_counter() - t0)
     dt = sorted(times)[len(times) // 2]  # median call
-    n_params = sum(x.size for x in jax.tree_util.tree_leaves((state.actor, state.critic))) // runs
     # float32 bytes per gradient step and run. Every critic step: Adam reads and writes the
     # critic's parameters, gradients and two moments (8 passes) and the targets read both target
     # networks once; every policy_delay-th step adds the actor's 8 passes and the Polyak update
     # of both targets (read online, read target, write target). Activations and the replay
     # gather are left out: a floor, not a model.
-    n_critic = sum(x.size for x in jax.tree_util.tree_leaves(state.critic)) // runs
-    n_actor = n_params - n_critic
+    n_critic, n_actor = (sum(x.size for x in jax.tree_util.tree_leaves(t)) // runs for t in (state.critic, state.actor))
     bytes_step = 4 * (8 * n_critic + (n_critic + n_actor) + (8 * n_actor + 3 * (n_actor + n_critic)) / c.policy_delay)
-    try:
-        peak = jax.local_devices()[0].memory_stats().get("peak_bytes_in_use")
-    except Exception:
-        peak = None
     return {
         "env": env_name, "runs": runs, "hidden": list(hidden), "batch_size": c.batch_size,
         "gradient_steps_per_call": c.gradient_steps, "init_s": round(init_s, 2), "compile_s": round(compile_s, 2),
         "ms_per_call": 1000 * dt, "ms_per_grad_step": 1000 * dt / c.gradient_steps,
         "grad_steps_per_s_total": runs * c.gradient_steps / dt, "times_s": [round(t, 5) for t in times],
-        "params_per_run": int(n_params), "floor_bytes_per_grad_step_per_run": int(bytes_step),
-        "finite": bool(jnp.isfinite(loss).all()), "peak_bytes_so_far": peak,
+        "params_per_run": int(n_critic + n_actor), "floor_bytes_per_grad_step_per_run": int(bytes_step),
+        "finite": bool(jnp.isfinite(loss).all()), "peak_bytes_so_far": _peak_bytes(),
         **{f"cfg_{k}": v for k, v in extra.items()},
     }
 

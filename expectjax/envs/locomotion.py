@@ -35,10 +35,10 @@ import numpy as np
 from brax.envs.base import PipelineEnv, State
 from mujoco import mjx
 
-from expectjax.envs.mjx_compat import CComFrame, _installed_mjx, c_compatible_collisions, check_versions
+from expectjax.envs.mjx_compat import CComFrame, c_compatible_collisions, check_versions, installed_versions
 from expectjax.envs.robust import UncertaintySet
 
-check_versions(mujoco.__version__, _installed_mjx())
+check_versions(*installed_versions())
 
 __all__ = [
     "LocomotionEnv",

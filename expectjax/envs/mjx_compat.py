@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["c_compatible_collisions", "plane_capsule_c", "PATCH_AVAILABLE", "CComFrame", "check_versions"]
+__all__ = ["c_compatible_collisions", "plane_capsule_c", "PATCH_AVAILABLE", "CComFrame", "check_versions", "installed_versions"]
 
 
 def _release(version: str) -> tuple[int, int]:
@@ -66,13 +66,17 @@ def check_versions(mujoco_version: str, mjx_version: str | None) -> None:
             "mujoco-mjx 3.17.0, mujoco 4.1.0 with mujoco-mjx 4.1.0)")
 
 
-def _installed_mjx() -> str | None:
+def installed_versions() -> tuple[str, str | None]:
+    """``(mujoco.__version__, mujoco-mjx's distribution version or None)``, for :func:`check_versions`."""
     from importlib import metadata
 
+    import mujoco
+
     try:
-        return metadata.version("mujoco-mjx")
+        mjx_version = metadata.version("mujoco-mjx")
     except metadata.PackageNotFoundError:  # mjx vendored in mujoco itself, or a source tree
-        return None
+        mjx_version = None
+    return mujoco.__version__, mjx_version
 
 try:  # private MJX internals (mujoco-mjx 3.x)
     from mujoco.mjx._src import collision_driver as _driver
