@@ -557,6 +557,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except EvalError as e:
         print(f"expectjax.evaluate: error: {e}", file=sys.stderr)
         return 2
+    from expectjax import compile_cache
+
+    compile_cache.enable()
     res = evaluate_run_folder(a.run, a.grid, a.episodes, seed=a.seed, chunk=a.chunk, episode_length=a.episode_length,
                               memory_mb=a.memory_mb, nominal_only=a.nominal_only, progress=a.progress)
     for r in res["runs"]:

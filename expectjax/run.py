@@ -282,7 +282,7 @@ class Session:
     def train(self, progress: bool = True) -> dict:
         from tqdm.auto import tqdm
 
-        from expectjax import sharding
+        from expectjax import compile_cache, sharding
 
         c, out, specs = self.c, self.out, self.specs
         total_iters = self.trainer.iters_total
@@ -359,6 +359,7 @@ class Session:
             "env_steps_per_s_total": round(done_steps * len(specs) / max(wall, 1e-9), 1),
             "final_return": {s.name: _finite_or_none(last_return[s.index]) for s in specs},
             "memory_plan": self.memory_plan,
+            "compile_cache": compile_cache.stats(),
         }
 
     def evaluate_now(self, step: int) -> None:
@@ -466,6 +467,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             c = config_lib.parse(argv)
             out = None
+        from expectjax import compile_cache
+
+        compile_cache.enable()  # a program compiled by an earlier run loads instead (compile_cache.py)
         # --- sharding (docs/sharding.md): jax.distributed first (before any backend starts);
         # only process 0 checks, clears and writes the output folder
         from expectjax import sharding

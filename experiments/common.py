@@ -85,6 +85,9 @@ def parse_args(argv: Sequence[str], schema) -> tuple[Any, list[str]]:
 
 
 def main_guard(fn, argv=None) -> int:
+    from expectjax import compile_cache
+
+    compile_cache.enable()  # the evaluations here, and (inherited) the training subprocesses
     try:
         return fn(list(sys.argv[1:] if argv is None else argv))
     except ArgError as e:

@@ -1,10 +1,28 @@
 """Shared, session-scoped compiled programs: every jit below is traced once per test session."""
 
+import atexit
 import os
+import shutil
+import tempfile
 
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=true")
 
-import jax
+# One persistent compilation cache per test session (expectjax/compile_cache.py), in a fresh
+# folder so every program's first compile is real: the tests and the CLI, notebook and
+# multi-process runs they start share it, so a program compiled once loads in each later
+# process (and in-process when rebuilt with the same shapes) instead of compiling again.
+# EXPECTJAX_COMPILE_CACHE=off turns it off, a folder reuses that folder.
+if "EXPECTJAX_COMPILE_CACHE" not in os.environ:
+    os.environ["EXPECTJAX_COMPILE_CACHE"] = tempfile.mkdtemp(prefix="expectjax-test-xla-")
+    atexit.register(shutil.rmtree, os.environ["EXPECTJAX_COMPILE_CACHE"], ignore_errors=True)
+from expectjax import compile_cache  # noqa: E402  (before jax: expectjax adds its XLA flag first)
+
+if compile_cache.resolve():
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = compile_cache.resolve()  # read by jax at import
+else:
+    os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
+
+import jax  # noqa: E402
 import jax.numpy as jnp
 import pytest
 

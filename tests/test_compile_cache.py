@@ -1,0 +1,56 @@
+"""The persistent compilation cache: where it lives, how to turn it off, and that a second run of
+the same program loads it from disk and computes exactly what a compiled one computes."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from expectjax import compile_cache
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["env=pointmass", "steps=1500", "learning_starts=500", "hidden=16,16", "num_envs=4", "chunk_steps=500",
+        "buffer_size=5000", "batch_size=32", "progress=false", "tensorboard=false", "seeds=2"]
+
+
+def test_folder_from_the_environment(monkeypatch, tmp_path):
+    for var in (compile_cache.ENV, "JAX_COMPILATION_CACHE_DIR"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert compile_cache.resolve() == str(tmp_path / "xdg" / "expectjax" / "xla")
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "jax"))  # jax's own variable
+    assert compile_cache.resolve() == str(tmp_path / "jax")
+    monkeypatch.setenv(compile_cache.ENV, str(tmp_path / "ours"))  # ours wins
+    assert compile_cache.resolve() == str(tmp_path / "ours")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    monkeypatch.setenv(compile_cache.ENV, "~/c")
+    assert compile_cache.resolve() == str(tmp_path / "home" / "c")
+    for off in ("off", "0", "FALSE", "no", ""):
+        monkeypatch.setenv(compile_cache.ENV, off)
+        assert compile_cache.resolve() is None
+
+
+def _run(out, cache):
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env.update(PYTHONPATH=str(ROOT), **{compile_cache.ENV: cache})
+    r = subprocess.run([sys.executable, "-m", "expectjax.run", *TINY, f"out={out}"], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return json.loads((out / "summary.json").read_text())
+
+
+def test_second_run_loads_its_programs_and_computes_the_same(tmp_path):
+    cache = tmp_path / "cache"
+    first, second = _run(tmp_path / "a", str(cache)), _run(tmp_path / "b", str(cache))
+    assert first["compile_cache"]["folder"] == str(cache)
+    assert first["compile_cache"]["programs_loaded"] == 0 and first["compile_cache"]["programs_stored"] >= 1
+    assert any(p.name.startswith("jit_") for p in cache.iterdir())
+    assert second["compile_cache"]["programs_loaded"] >= first["compile_cache"]["programs_stored"]
+    assert second["compile_cache"]["programs_stored"] == 0
+    assert second["final_return"] == first["final_return"]
+    for name in sorted(p.name for p in (tmp_path / "a" / "params").iterdir()):
+        assert (tmp_path / "a" / "params" / name).read_bytes() == (tmp_path / "b" / "params" / name).read_bytes()
+    off = _run(tmp_path / "c", "off")
+    assert off["compile_cache"] == {"folder": None, "programs_loaded": 0, "programs_stored": 0, "compile_s_saved": 0.0}
+    assert off["final_return"] == first["final_return"]
