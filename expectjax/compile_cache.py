@@ -43,10 +43,11 @@ def resolve() -> str | None:
 def enable(path: str | None = None) -> str | None:
     """Point jax's persistent compilation cache at ``path`` (default :func:`resolve`).
 
-    Call it before the first jitted call of the process: jax decides whether the cache is on
-    at its first compile. Returns the folder in use, or None when the cache stays off (asked
-    off, or the folder cannot be created: then a warning says why and compiling goes on as
-    without a cache).
+    Call it before the first jitted call of the process (jax sets its cache up at the first
+    compile; later changes of the folder may not take). Returns the folder in use, or None
+    when the cache stays off: asked off (which also overrides a ``JAX_COMPILATION_CACHE_DIR``),
+    or the folder cannot be created (then a warning says why, and programs compile as without
+    a cache).
     """
     import jax
 
@@ -54,7 +55,9 @@ def enable(path: str | None = None) -> str | None:
         _listen()
         return jax.config.jax_compilation_cache_dir  # set in code already: keep it
     path = resolve() if path is None else path
-    if path is None:
+    if path is None:  # asked off: also over a JAX_COMPILATION_CACHE_DIR that jax read at import
+        if jax.config.jax_compilation_cache_dir:
+            jax.config.update("jax_compilation_cache_dir", None)
         return None
     try:
         os.makedirs(path, exist_ok=True)

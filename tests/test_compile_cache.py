@@ -31,9 +31,11 @@ def test_folder_from_the_environment(monkeypatch, tmp_path):
         assert compile_cache.resolve() is None
 
 
-def _run(out, cache):
+def _run(out, cache, jax_dir=None):
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     env.update(PYTHONPATH=str(ROOT), **{compile_cache.ENV: cache})
+    if jax_dir:
+        env["JAX_COMPILATION_CACHE_DIR"] = jax_dir
     r = subprocess.run([sys.executable, "-m", "expectjax.run", *TINY, f"out={out}"], cwd=ROOT, env=env,
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -51,6 +53,8 @@ def test_second_run_loads_its_programs_and_computes_the_same(tmp_path):
     assert second["final_return"] == first["final_return"]
     for name in sorted(p.name for p in (tmp_path / "a" / "params").iterdir()):
         assert (tmp_path / "a" / "params" / name).read_bytes() == (tmp_path / "b" / "params" / name).read_bytes()
-    off = _run(tmp_path / "c", "off")
+    jax_dir = tmp_path / "jax_dir"  # off wins over jax's own variable too
+    off = _run(tmp_path / "c", "off", jax_dir=str(jax_dir))
     assert off["compile_cache"] == {"folder": None, "programs_loaded": 0, "programs_stored": 0, "compile_s_saved": 0.0}
+    assert not jax_dir.exists() or not any(jax_dir.iterdir())
     assert off["final_return"] == first["final_return"]
