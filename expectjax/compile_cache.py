@@ -86,16 +86,21 @@ def _listen() -> None:
         if event == "/jax/compilation_cache/compile_time_saved_sec":
             _STATS["saved_s"] += secs
 
-    monitoring.register_event_listener(on_event)
-    monitoring.register_event_duration_secs_listener(on_duration)
+    try:
+        monitoring.register_event_listener(on_event)
+        monitoring.register_event_duration_secs_listener(on_duration)
+    except (AttributeError, TypeError):  # a jax without these hooks: the cache works, uncounted
+        _STATS.update(loaded=None, stored=None, saved_s=None)
     _listening = True
 
 
 def stats() -> dict:
     """This process's use of the cache: its folder (None when off), the programs loaded from it,
     the programs compiled and stored in it, and the compile seconds the loads saved (as jax
-    estimates them: the stored compile time less the load time)."""
+    estimates them: the stored compile time less the load time). The counts are None on a jax
+    without ``jax.monitoring``'s listeners."""
     import jax
 
+    saved = _STATS["saved_s"]
     return {"folder": jax.config.jax_compilation_cache_dir or None, "programs_loaded": _STATS["loaded"],
-            "programs_stored": _STATS["stored"], "compile_s_saved": round(_STATS["saved_s"], 1)}
+            "programs_stored": _STATS["stored"], "compile_s_saved": None if saved is None else round(saved, 1)}
