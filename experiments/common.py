@@ -87,7 +87,7 @@ def parse_args(argv: Sequence[str], schema) -> tuple[Any, list[str]]:
 def main_guard(fn, argv=None) -> int:
     from expectjax import compile_cache
 
-    compile_cache.enable()  # the evaluations here, and (inherited) the training subprocesses
+    compile_cache.enable()  # the evaluations here (the training subprocesses: expectjax.run enables its own)
     try:
         return fn(list(sys.argv[1:] if argv is None else argv))
     except ArgError as e:

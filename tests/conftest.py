@@ -17,8 +17,9 @@ if "EXPECTJAX_COMPILE_CACHE" not in os.environ:
     atexit.register(shutil.rmtree, os.environ["EXPECTJAX_COMPILE_CACHE"], ignore_errors=True)
 from expectjax import compile_cache  # noqa: E402  (before jax: expectjax adds its XLA flag first)
 
-if compile_cache.resolve():
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = compile_cache.resolve()  # read by jax at import
+_CACHE = compile_cache.resolve()
+if _CACHE:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE  # read by jax at import
 else:
     os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
 

@@ -1,10 +1,7 @@
 """Long runs that survive: kill-and-resume equality, corrupt checkpoints, NaN guard, memory plan."""
 
 import json
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import jax
@@ -12,41 +9,32 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from cli_helpers import cli, param_bytes
 from expectjax import config as config_lib
 from expectjax import run
 
-ROOT = Path(__file__).resolve().parents[1]
 TINY = ["env=pointmass", "steps=3000", "learning_starts=500", "hidden=16,16", "num_envs=4", "chunk_steps=500",
         "ckpt_every=500", "ckpt_keep=3", "buffer_size=5000", "batch_size=32", "progress=false", "tensorboard=false",
         "alpha=0.3,0.4", "seeds=2"]
 
 
-def _cli(args, env_extra=None):
-    env = {**os.environ, "PYTHONPATH": str(ROOT), **(env_extra or {})}
-    return subprocess.run([sys.executable, "-m", "expectjax.run", *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
-
-
-def _params(folder):
-    return {p.name: p.read_bytes() for p in sorted((Path(folder) / "params").iterdir())}
-
-
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
     out = tmp_path_factory.mktemp("whole") / "run"
-    r = _cli(TINY + [f"out={out}"])
+    r = cli(TINY + [f"out={out}"])
     assert r.returncode == 0, r.stderr[-2000:]
     return out
 
 
 def test_kill_and_resume_gives_the_same_parameters(tmp_path, uninterrupted):
     out = tmp_path / "killed"
-    r = _cli(TINY + [f"out={out}"], {"EXPECTJAX_TEST_KILL_AFTER_CHUNKS": "3"})
+    r = cli(TINY + [f"out={out}"], {"EXPECTJAX_TEST_KILL_AFTER_CHUNKS": "3"})
     assert r.returncode == -9, (r.returncode, r.stderr[-2000:])  # SIGKILL, after the step-1500 checkpoint
     assert not (out / "params").exists()
-    r = _cli([f"resume={out}"])
+    r = cli([f"resume={out}"])
     assert r.returncode == 0, r.stderr[-2000:]
     assert "from step 1500" in r.stderr
-    assert _params(out) == _params(uninterrupted)  # bit-identical final parameters of all 4 runs
+    assert param_bytes(out) == param_bytes(uninterrupted)  # bit-identical final parameters of all 4 runs
     steps = [json.loads(l)["step"] for l in (out / "metrics.jsonl").read_text().splitlines()]
     assert steps == [json.loads(l)["step"] for l in (uninterrupted / "metrics.jsonl").read_text().splitlines()]
 
@@ -124,7 +112,7 @@ def test_checkpoint_roundtrip_with_zero_size_leaves(tmp_path):
 def test_resume_of_a_finished_run_is_a_no_op(tmp_path, uninterrupted):
     out = tmp_path / "done"
     shutil.copytree(uninterrupted, out)
-    before = _params(out)
-    r = _cli([f"resume={out}"])
+    before = param_bytes(out)
+    r = cli([f"resume={out}"])
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "from step 3000" in r.stderr and _params(out) == before
+    assert "from step 3000" in r.stderr and param_bytes(out) == before

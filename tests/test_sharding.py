@@ -21,7 +21,6 @@ What is asserted, and why not always bit-equality with one device:
 """
 
 import json
-import os
 import shutil
 import socket
 import subprocess
@@ -32,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cli_helpers import cli, cli_env, param_bytes
 from expectjax import config as config_lib
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,14 +44,11 @@ ATOL = 1e-3
 
 
 def _env(n_devices, extra=None):
-    path = os.pathsep.join([str(ROOT)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else []))
-    return {**os.environ, "PYTHONPATH": path, "XLA_FLAGS": f"--xla_force_host_platform_device_count={n_devices}",
-            **(extra or {})}
+    return cli_env({"XLA_FLAGS": f"--xla_force_host_platform_device_count={n_devices}", **(extra or {})})
 
 
 def _cli(args, n_devices, extra=None, timeout=600):
-    return subprocess.run([sys.executable, "-m", "expectjax.run", *args], cwd=ROOT, env=_env(n_devices, extra),
-                          capture_output=True, text=True, timeout=timeout)
+    return cli(args, {"XLA_FLAGS": f"--xla_force_host_platform_device_count={n_devices}", **(extra or {})}, timeout)
 
 
 def _train(folder, args, n_devices):
@@ -60,16 +57,12 @@ def _train(folder, args, n_devices):
     return folder
 
 
-def _param_bytes(folder):
-    return {p.name: p.read_bytes() for p in sorted((Path(folder) / "params").iterdir())}
-
-
 def _param_arrays(folder):
     import jax
     from flax import serialization
 
     out = {}
-    for name, blob in _param_bytes(folder).items():
+    for name, blob in param_bytes(folder).items():
         d = serialization.msgpack_restore(blob)
         out[name] = np.concatenate([np.asarray(x, np.float64).ravel() for x in jax.tree_util.tree_leaves(d)])
     return out
@@ -241,7 +234,7 @@ def test_kill_and_resume_on_four_devices(tmp_path, four_dev):
     r = _cli([f"resume={out}"], 4)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "from step 1000" in r.stderr
-    assert _param_bytes(out) == _param_bytes(four_dev)  # bit-identical: the same program
+    assert param_bytes(out) == param_bytes(four_dev)  # bit-identical: the same program
     assert _rows(out) == _rows(four_dev)
 
 
@@ -285,7 +278,7 @@ def test_two_processes_match_one_process(tmp_path, four_dev):
     for p, (_, err) in zip(procs, res):
         assert p.returncode == 0, err[-3000:]
     assert "final_return" in res[0][0]  # process 0 reports
-    assert _param_bytes(out) == _param_bytes(four_dev)  # bit-identical to one process with 4 devices
+    assert param_bytes(out) == param_bytes(four_dev)  # bit-identical to one process with 4 devices
     assert _rows(out) == _rows(four_dev)  # one writer: no duplicated rows
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["num_processes"] == 2 and cfg["process_id"] == 0
