@@ -468,6 +468,8 @@ def evaluate_run_folder(folder, grid: int = 10, episodes: int = 30, *, seed: int
     """
     validate_args(EvalArgs(run=str(folder), grid=grid, episodes=episodes, chunk=chunk, seed=seed,
                            episode_length=episode_length, memory_mb=memory_mb))
+    from expectjax import compile_cache
+
     t0 = time.time()
     loaded = load_run_folder(folder)
     env, uset = loaded.env, loaded.env.uset
@@ -511,6 +513,7 @@ def evaluate_run_folder(folder, grid: int = 10, episodes: int = 30, *, seed: int
         "eval": {"grid": None if nominal_only else grid, "episodes": episodes, "seed": seed, "chunk": chunk_used,
                  "runs_per_program": len(loaded.runs), "device": str(jax.devices()[0]),
                  "episode_length": ev.episode_length, "points": int(points.shape[0]),
+                 "compile_cache": compile_cache.stats(),
                  "protocol": "R_k = mean return over episodes at grid point k; worst = min_k R_k; average = mean_k R_k; "
                              "deterministic policy; episode e uses reset key split(key(seed), episodes)[e] at every point"},
         "points": points.tolist(),

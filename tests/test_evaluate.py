@@ -2,6 +2,7 @@
 chunking invariance, vmapped runs, changed physics, the CLI and its refusals; one MJX check."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from expectjax import compile_cache
 from expectjax import config as config_lib
 from expectjax import evaluate
 from expectjax.toy import PointMass
@@ -155,13 +157,16 @@ def toy_folder(tmp_path_factory):
 
 
 def test_cli_writes_eval_json_and_csv(toy_folder):
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}  # only the CLI's enable() sets it
     res = subprocess.run([sys.executable, "-m", "expectjax.evaluate", f"run={toy_folder}", "grid=4", "episodes=3",
-                          "chunk=5", "progress=false"], cwd=REPO, capture_output=True, text=True)
+                          "chunk=5", "progress=false"], cwd=REPO, capture_output=True, text=True, env=env)
     assert res.returncode == 0, res.stderr
     ev = json.loads((toy_folder / "eval.json").read_text())
     runs = json.loads((toy_folder / "runs.json").read_text())
     assert [r["name"] for r in ev["runs"]] == [r["name"] for r in runs] and len(runs) == 4
     assert ev["eval"]["grid"] == 4 and ev["eval"]["episodes"] == 3 and ev["eval"]["chunk"] == 5
+    # the CLI turns the compilation cache on, in the folder the environment names (conftest's)
+    assert ev["eval"]["compile_cache"]["folder"] == (compile_cache.resolve() or None)
     assert len(ev["points"]) == 4 and ev["set"]["names"] == ["mass"]
     for r in ev["runs"]:
         assert r["worst"] == pytest.approx(min(r["per_point_mean"]))
