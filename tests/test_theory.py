@@ -302,7 +302,11 @@ def test_theorem2_fixed_points_expectile_vi_equals_robust_vi(S, A):
     for alpha in ROBUST_ALPHAS:
         for pol in [pi, None]:
             Qe, _ = expectile_value_iteration(P, r, gamma, alpha, pi=pol, tol=tol)
-            Qr, _ = robust_value_iteration(P, r, gamma, alpha, pi=pol, tol=tol, batched=True)
+            # Started at Qe (the expectile fixed point), robust VI still stops only where
+            # |T Q - Q| < tol, so its Q is within tol * gamma / (1 - gamma) of the robust fixed
+            # point wherever it starts (contraction); the start only saves the ~100 LP
+            # iterations from zero (test_theorem2_unbatched_per_state_action_lp_vi runs those).
+            Qr, _ = robust_value_iteration(P, r, gamma, alpha, pi=pol, tol=tol, batched=True, Q0=Qe)
             worst = max(worst, np.abs(Qe - Qr).max())
             assert np.abs(Qe - Qr).max() < THM2_TOL
             # the robust value at alpha < 1/2 is strictly below the nominal one
