@@ -60,8 +60,8 @@ class CompiledEnv:
             self.traces["step"] += 1
             return self.env.step(state, action)
 
-        self.reset = jax.jit(reset)
-        self.step = jax.jit(step)
+        self.reset = jax.jit(reset, compiler_options=OPTIMISED)
+        self.step = jax.jit(step, compiler_options=OPTIMISED)
 
     def omega(self, values=None) -> jax.Array:
         values = self.env.uset.reference if values is None else values
@@ -79,6 +79,12 @@ class CompiledEnv:
         # uncommitted, like jit outputs (mjx.put_data commits its arrays to a device): one
         # signature for `step`, so it compiles once for reset- and copy-started states
         return jax.device_put(jax.tree.map(np.asarray, state))
+
+
+# XLA's default LLVM optimisation level, over the test session's -O0 (conftest.py): these programs
+# run hundreds of MJX steps, ~20x slower at -O0 (hopper: 210 vs ~10 ms a step), and compile
+# about as slowly either way (their compile time is XLA's HLO passes, not LLVM).
+OPTIMISED = {"xla_backend_optimization_level": 3}
 
 
 @functools.lru_cache(maxsize=None)

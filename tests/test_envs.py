@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs_fixtures import GYM_IDS, UNDER_TEST, compiled, make_gym
+from envs_fixtures import GYM_IDS, OPTIMISED, UNDER_TEST, compiled, make_gym
 from expectjax import envs
 from expectjax.envs.locomotion import load_mj_model
 
@@ -272,7 +272,7 @@ def test_vmapped_step_matches_single_and_batches_omega():
     uset = ce.env.uset
     omegas = jnp.stack([ce.omega(), ce.omega(OMEGA_TEST["halfcheetah3"])])
     keys = jax.random.split(jax.random.PRNGKey(7), 2)
-    vstep = jax.jit(jax.vmap(ce.env.step))
+    vstep = jax.jit(jax.vmap(ce.env.step), compiler_options=OPTIMISED)
     single = [ce.reset(k, o) for k, o in zip(keys, omegas)]
     batch = jax.tree.map(lambda *x: jnp.stack(x), *single)
     for a in actions("halfcheetah", 5, seed=2):

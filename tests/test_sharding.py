@@ -21,6 +21,7 @@ What is asserted, and why not always bit-equality with one device:
 """
 
 import json
+import os
 import shutil
 import socket
 import subprocess
@@ -43,12 +44,17 @@ THREE = BASE + ["alpha=0.3", "seeds=3"]  # 3 runs: 4 rows on 4 devices (1 of pad
 ATOL = 1e-3
 
 
+def _flags(n_devices):
+    """The test session's XLA_FLAGS (conftest.py), with the device count."""
+    return f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={n_devices}".strip()
+
+
 def _env(n_devices, extra=None):
-    return cli_env({"XLA_FLAGS": f"--xla_force_host_platform_device_count={n_devices}", **(extra or {})})
+    return cli_env({"XLA_FLAGS": _flags(n_devices), **(extra or {})})
 
 
 def _cli(args, n_devices, extra=None, timeout=600):
-    return cli(args, {"XLA_FLAGS": f"--xla_force_host_platform_device_count={n_devices}", **(extra or {})}, timeout)
+    return cli(args, {"XLA_FLAGS": _flags(n_devices), **(extra or {})}, timeout)
 
 
 def _train(folder, args, n_devices):
