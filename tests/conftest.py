@@ -7,9 +7,10 @@ import tempfile
 
 # LLVM at -O0 for the test session (and the CLI, notebook and multi-process runs it starts, which
 # inherit XLA_FLAGS): the small toy programs most tests build compile in about half the time and
-# run a little slower. The HLO, and so what is computed, is XLA's as usual (the optimisation
-# level is LLVM's: instruction selection and scheduling, no fast-math); every comparison of two
-# runs in the tests is between programs built with the same flags. The MJX env tests step their
+# run a little slower. The HLO is XLA's as usual; the level is LLVM's, and its machine code
+# rounds differently in places (a toy run's parameters after 1,000 gradient steps: ~1e-6 from
+# the default build's, not bit for bit), so every exact comparison of two runs in the tests is
+# between programs built with the same flags. The MJX env tests step their
 # programs many times and compile them at XLA's default (envs_fixtures.OPTIMISED).
 # Measured (2-core CPU, jax 0.10.2): test_train + test_dr_auto + test_cli + test_update_variants
 # 318 s -> 191 s; the toy chunk compiles in 5.1 s instead of 10.3 s, runs in 0.68 s instead of 0.39.
