@@ -46,6 +46,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from expectjax import compile_cache
 from expectjax.train import tree_where
 
 __all__ = [
@@ -468,8 +469,6 @@ def evaluate_run_folder(folder, grid: int = 10, episodes: int = 30, *, seed: int
     """
     validate_args(EvalArgs(run=str(folder), grid=grid, episodes=episodes, chunk=chunk, seed=seed,
                            episode_length=episode_length, memory_mb=memory_mb))
-    from expectjax import compile_cache
-
     t0 = time.time()
     loaded = load_run_folder(folder)
     env, uset = loaded.env, loaded.env.uset
@@ -560,8 +559,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except EvalError as e:
         print(f"expectjax.evaluate: error: {e}", file=sys.stderr)
         return 2
-    from expectjax import compile_cache
-
     compile_cache.enable()
     res = evaluate_run_folder(a.run, a.grid, a.episodes, seed=a.seed, chunk=a.chunk, episode_length=a.episode_length,
                               memory_mb=a.memory_mb, nominal_only=a.nominal_only, progress=a.progress)

@@ -39,6 +39,12 @@ GYM_WRITES = {
 }
 
 
+# XLA's default LLVM optimisation level, over the test session's -O0 (conftest.py): these programs
+# run hundreds of MJX steps, ~20x slower at -O0 (hopper: 210 vs ~10 ms a step), and compile
+# about as slowly either way (their compile time is XLA's HLO passes, not LLVM).
+OPTIMISED = {"xla_backend_optimization_level": 3}
+
+
 class CompiledEnv:
     """An env with jitted ``reset`` / ``step`` and a count of how often each was traced."""
 
@@ -79,12 +85,6 @@ class CompiledEnv:
         # uncommitted, like jit outputs (mjx.put_data commits its arrays to a device): one
         # signature for `step`, so it compiles once for reset- and copy-started states
         return jax.device_put(jax.tree.map(np.asarray, state))
-
-
-# XLA's default LLVM optimisation level, over the test session's -O0 (conftest.py): these programs
-# run hundreds of MJX steps, ~20x slower at -O0 (hopper: 210 vs ~10 ms a step), and compile
-# about as slowly either way (their compile time is XLA's HLO passes, not LLVM).
-OPTIMISED = {"xla_backend_optimization_level": 3}
 
 
 @functools.lru_cache(maxsize=None)

@@ -1,9 +1,7 @@
 """The command line: bad input fails cleanly; a tiny run writes a complete, readable folder."""
 
 import json
-from pathlib import Path
 
-import numpy as np
 import pytest
 
 from expectjax import run

@@ -166,7 +166,7 @@ def test_cli_writes_eval_json_and_csv(toy_folder):
     assert [r["name"] for r in ev["runs"]] == [r["name"] for r in runs] and len(runs) == 4
     assert ev["eval"]["grid"] == 4 and ev["eval"]["episodes"] == 3 and ev["eval"]["chunk"] == 5
     # the CLI turns the compilation cache on, in the folder the environment names (conftest's)
-    assert ev["eval"]["compile_cache"]["folder"] == (compile_cache.resolve() or None)
+    assert ev["eval"]["compile_cache"]["folder"] == compile_cache.resolve()
     assert len(ev["points"]) == 4 and ev["set"]["names"] == ["mass"]
     for r in ev["runs"]:
         assert r["worst"] == pytest.approx(min(r["per_point_mean"]))

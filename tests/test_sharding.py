@@ -44,17 +44,18 @@ THREE = BASE + ["alpha=0.3", "seeds=3"]  # 3 runs: 4 rows on 4 devices (1 of pad
 ATOL = 1e-3
 
 
-def _flags(n_devices):
-    """The test session's XLA_FLAGS (conftest.py), with the device count."""
-    return f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={n_devices}".strip()
+def _extra(n_devices, extra=None):
+    """The subprocess's variables: the test session's XLA_FLAGS (conftest.py) with the device count."""
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={n_devices}".strip()
+    return {"XLA_FLAGS": flags, **(extra or {})}
 
 
 def _env(n_devices, extra=None):
-    return cli_env({"XLA_FLAGS": _flags(n_devices), **(extra or {})})
+    return cli_env(_extra(n_devices, extra))
 
 
 def _cli(args, n_devices, extra=None, timeout=600):
-    return cli(args, {"XLA_FLAGS": _flags(n_devices), **(extra or {})}, timeout)
+    return cli(args, _extra(n_devices, extra), timeout)
 
 
 def _train(folder, args, n_devices):

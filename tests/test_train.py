@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from expectjax import networks, replay
-from tests.conftest import Compiled, toy_config
+from conftest import Compiled
+from expectjax import replay
 
 
 def leaves(tree):
@@ -158,8 +158,6 @@ def test_time_outs_bootstrap_terminations_do_not(toy_expectrl):
 def test_short_run_learns(toy_expectrl):
     """60 iterations (6000 steps): the learned deterministic policy scores > 44 per 50-step
     episode (the maximum is 50); the untrained ones score < 35."""
-    from expectjax.toy import PointMass
-
     env, tr = toy_expectrl.env, toy_expectrl.trainer
 
     def score(actor_params, key):
