@@ -1,4 +1,4 @@
-"""Shared by the tests that run ``python -m expectjax.run`` in a subprocess."""
+"""Shared by the tests that run ``python -m expectjax.run`` (or another module) in a subprocess."""
 
 from __future__ import annotations
 
@@ -10,16 +10,18 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def cli_env(extra: dict | None = None) -> dict:
+def cli_env(extra: dict | None = None, unset: tuple[str, ...] = ()) -> dict:
     """This process's environment, the repository first on PYTHONPATH (kept: the GPU machine's
-    packages live there), then ``extra``."""
+    packages live there), then ``extra``; the variables named in ``unset`` left out."""
     path = os.pathsep.join([str(ROOT)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else []))
-    return {**os.environ, "PYTHONPATH": path, **(extra or {})}
+    env = {**os.environ, "PYTHONPATH": path, **(extra or {})}
+    return {k: v for k, v in env.items() if k not in unset}
 
 
-def cli(args, extra: dict | None = None, timeout: float = 600) -> subprocess.CompletedProcess:
-    """``python -m expectjax.run ARGS`` from the repository root, its output captured."""
-    return subprocess.run([sys.executable, "-m", "expectjax.run", *args], cwd=ROOT, env=cli_env(extra),
+def cli(args, extra: dict | None = None, timeout: float = 600, module: str = "expectjax.run",
+        unset: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
+    """``python -m MODULE ARGS`` from the repository root, its output captured."""
+    return subprocess.run([sys.executable, "-m", module, *args], cwd=ROOT, env=cli_env(extra, unset),
                           capture_output=True, text=True, timeout=timeout)
 
 

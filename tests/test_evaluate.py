@@ -2,15 +2,12 @@
 chunking invariance, vmapped runs, changed physics, the CLI and its refusals; one MJX check."""
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from cli_helpers import cli
 
 from expectjax import compile_cache
 from expectjax import config as config_lib
@@ -18,7 +15,6 @@ from expectjax import evaluate
 from expectjax.toy import PointMass
 from expectjax.train import make_train
 
-REPO = Path(__file__).resolve().parents[1]
 TINY = dict(env="pointmass", steps=1000, learning_starts=500, hidden=[16, 16], num_envs=4, chunk_steps=500,
             progress=False, tensorboard=False)
 
@@ -157,9 +153,9 @@ def toy_folder(tmp_path_factory):
 
 
 def test_cli_writes_eval_json_and_csv(toy_folder):
-    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}  # only the CLI's enable() sets it
-    res = subprocess.run([sys.executable, "-m", "expectjax.evaluate", f"run={toy_folder}", "grid=4", "episodes=3",
-                          "chunk=5", "progress=false"], cwd=REPO, capture_output=True, text=True, env=env)
+    # without JAX_COMPILATION_CACHE_DIR: only the CLI's enable() can set it
+    res = cli([f"run={toy_folder}", "grid=4", "episodes=3", "chunk=5", "progress=false"], module="expectjax.evaluate",
+              unset=("JAX_COMPILATION_CACHE_DIR",))
     assert res.returncode == 0, res.stderr
     ev = json.loads((toy_folder / "eval.json").read_text())
     runs = json.loads((toy_folder / "runs.json").read_text())
@@ -212,8 +208,7 @@ def test_cli_bad_input_exits_2_writing_nothing(bad, toy_folder, tmp_path, capsys
 
 
 def test_cli_exit_code_through_python_m():
-    res = subprocess.run([sys.executable, "-m", "expectjax.evaluate", "run=/nonexistent", "grid=3"], cwd=REPO,
-                         capture_output=True, text=True)
+    res = cli(["run=/nonexistent", "grid=3"], module="expectjax.evaluate")
     assert res.returncode == 2 and "no such folder" in res.stderr
 
 
