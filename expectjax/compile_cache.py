@@ -10,9 +10,14 @@ flags, the devices and the jax / jaxlib versions, and load one instead of compil
 - the folder is ``$EXPECTJAX_COMPILE_CACHE`` when set, else jax's own ``JAX_COMPILATION_CACHE_DIR``
   when set, else ``$XDG_CACHE_HOME/expectjax/xla`` (``~/.cache/expectjax/xla``);
 - ``EXPECTJAX_COMPILE_CACHE=off`` (or ``0``, ``false``, ``no``) turns it off;
-- only programs that took >= 1 s to compile are kept (jax's default threshold).
+- only programs that took >= 1 s to compile are kept (jax's default threshold);
+- the folder is kept under ``$EXPECTJAX_COMPILE_CACHE_MAX_GB`` (default 4; ``0`` or ``inf``: no
+  bound): when :func:`enable` finds it larger, it deletes the entries used longest ago (by
+  access time, then write time) until it fits, sparing those younger than a minute (another
+  process may be writing them; a value that is not a number warns and keeps the default).
+  jax's own size bound needs ``filelock``; this needs nothing.
 
-The folder grows with every new program; delete it at will (``rm -rf ~/.cache/expectjax``).
+Delete the folder at will (``rm -rf ~/.cache/expectjax``).
 Timing scripts (``experiments/bench.py``, ``env_solver_probe.py``, ``update_probe.py``) do not
 call :func:`enable`: they report compile times, which a cache would turn into load times.
 """
@@ -23,8 +28,10 @@ import os
 import warnings
 
 ENV = "EXPECTJAX_COMPILE_CACHE"
+MAX_ENV = "EXPECTJAX_COMPILE_CACHE_MAX_GB"
+DEFAULT_MAX_GB = 4.0
 _OFF = ("0", "off", "false", "no", "none")
-_STATS = {"loaded": 0, "stored": 0, "saved_s": 0.0}  # this process's cache traffic (jax.monitoring events)
+_STATS = {"loaded": 0, "stored": 0, "saved_s": 0.0, "pruned": 0}  # this process's cache traffic (jax.monitoring events)
 _listening = False
 
 
@@ -65,9 +72,67 @@ def enable(path: str | None = None) -> str | None:
         warnings.warn(f"expectjax: no compilation cache ({ENV}={path!r} cannot be created: {e}); "
                       f"set {ENV} to a writable folder, or to 'off'", RuntimeWarning, stacklevel=2)
         return None
+    try:
+        max_bytes = max_cache_bytes()
+    except ValueError as e:  # the cache only saves time: a bad bound warns, and the default holds
+        warnings.warn(f"expectjax: {MAX_ENV}={e}; keeping the default bound of {DEFAULT_MAX_GB:g} GiB",
+                      RuntimeWarning, stacklevel=2)
+        max_bytes = int(DEFAULT_MAX_GB * 2**30)
+    if max_bytes is not None:
+        _STATS["pruned"] += prune(path, max_bytes)
     jax.config.update("jax_compilation_cache_dir", path)
     _listen()
     return path
+
+
+def max_cache_bytes() -> int | None:
+    """The size bound ``$EXPECTJAX_COMPILE_CACHE_MAX_GB`` asks for, in bytes (None: no bound)."""
+    raw = os.environ.get(MAX_ENV, "").strip()
+    if not raw:
+        return int(DEFAULT_MAX_GB * 2**30)
+    try:
+        gb = float(raw)
+    except ValueError:
+        raise ValueError(f"{raw!r} is not a number (accepted: a number of GiB >= 0; 0 or inf for no bound)") from None
+    if gb < 0 or gb != gb:
+        raise ValueError(f"{raw!r} is negative or NaN (accepted: a number of GiB >= 0; 0 or inf for no bound)")
+    return None if gb == 0 or gb == float("inf") else int(gb * 2**30)
+
+
+def prune(path: str, max_bytes: int, min_age_s: float = 60.0, now: float | None = None) -> int:
+    """Deletes the files of ``path`` used longest ago (access time, then modification time)
+    until the folder's files total at most ``max_bytes``; files modified less than ``min_age_s``
+    ago are never deleted. Returns how many were deleted. Plain file operations: call it outside
+    jitted code (``enable`` does)."""
+    import time
+
+    now = time.time() if now is None else now
+    entries = []
+    try:
+        with os.scandir(path) as it:
+            for e in it:
+                try:
+                    if e.is_file(follow_symlinks=False):
+                        st = e.stat(follow_symlinks=False)
+                        entries.append((max(st.st_atime, st.st_mtime), st.st_mtime, st.st_size, e.path))
+                except OSError:  # deleted meanwhile by another process
+                    continue
+    except OSError:
+        return 0
+    total = sum(size for _, _, size, _ in entries)
+    deleted = 0
+    for _, mtime, size, file in sorted(entries):
+        if total <= max_bytes:
+            break
+        if now - mtime < min_age_s:
+            continue
+        try:
+            os.remove(file)
+        except OSError:
+            continue
+        total -= size
+        deleted += 1
+    return deleted
 
 
 def _listen() -> None:
@@ -96,11 +161,13 @@ def _listen() -> None:
 
 def stats() -> dict:
     """This process's use of the cache: its folder (None when off), the programs loaded from it,
-    the programs compiled and stored in it, and the compile seconds the loads saved (as jax
-    estimates them: the stored compile time less the load time). The counts are None on a jax
-    without ``jax.monitoring``'s listeners."""
+    the programs compiled and stored in it, the compile seconds the loads saved (as jax
+    estimates them: the stored compile time less the load time), and the old entries deleted to
+    keep it under its size bound. The counts of programs are None on a jax without
+    ``jax.monitoring``'s listeners."""
     import jax
 
     saved = _STATS["saved_s"]
     return {"folder": jax.config.jax_compilation_cache_dir or None, "programs_loaded": _STATS["loaded"],
-            "programs_stored": _STATS["stored"], "compile_s_saved": None if saved is None else round(saved, 1)}
+            "programs_stored": _STATS["stored"], "compile_s_saved": None if saved is None else round(saved, 1),
+            "entries_pruned": _STATS["pruned"]}

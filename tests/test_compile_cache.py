@@ -3,6 +3,7 @@ the same program loads it from disk and computes exactly what a compiled one com
 
 import json
 
+import pytest
 from cli_helpers import cli, param_bytes
 from expectjax import compile_cache
 
@@ -27,17 +28,21 @@ def test_folder_from_the_environment(monkeypatch, tmp_path):
         assert compile_cache.resolve() is None
 
 
-def _run(out, cache, jax_dir):
+def _run(out, cache, jax_dir, extra=None):
     """A CLI run with our variable at ``cache`` and jax's own at ``jax_dir`` (the test session's
     folder must not leak in through either)."""
-    r = cli(TINY + [f"out={out}"], {compile_cache.ENV: cache, "JAX_COMPILATION_CACHE_DIR": jax_dir})
+    r = cli(TINY + [f"out={out}"], {compile_cache.ENV: cache, "JAX_COMPILATION_CACHE_DIR": jax_dir, **(extra or {})})
     assert r.returncode == 0, r.stderr[-2000:]
     return json.loads((out / "summary.json").read_text())
 
 
 def test_second_run_loads_its_programs_and_computes_the_same(tmp_path):
     cache = tmp_path / "cache"
-    first, second = _run(tmp_path / "a", str(cache), str(cache)), _run(tmp_path / "b", str(cache), str(cache))
+    first = _run(tmp_path / "a", str(cache), str(cache))
+    stale = _plant(cache, 3, age_s=7200)  # old entries that a size bound must delete (the real ones are young)
+    second = _run(tmp_path / "b", str(cache), str(cache), {compile_cache.MAX_ENV: "1e-6"})  # ~1 KiB
+    assert first["compile_cache"]["entries_pruned"] == 0 and second["compile_cache"]["entries_pruned"] == 3
+    assert not any(p.exists() for p in stale)
     assert first["compile_cache"]["folder"] == str(cache)
     assert first["compile_cache"]["programs_loaded"] == 0 and first["compile_cache"]["programs_stored"] >= 1
     assert any(p.name.startswith("jit_") for p in cache.iterdir())
@@ -47,6 +52,61 @@ def test_second_run_loads_its_programs_and_computes_the_same(tmp_path):
     assert param_bytes(tmp_path / "a") == param_bytes(tmp_path / "b")
     jax_dir = tmp_path / "jax_dir"  # off wins over jax's own variable too
     off = _run(tmp_path / "c", "off", str(jax_dir))
-    assert off["compile_cache"] == {"folder": None, "programs_loaded": 0, "programs_stored": 0, "compile_s_saved": 0.0}
+    assert off["compile_cache"] == {"folder": None, "programs_loaded": 0, "programs_stored": 0, "compile_s_saved": 0.0,
+                                    "entries_pruned": 0}
     assert not jax_dir.exists() or not any(jax_dir.iterdir())
     assert off["final_return"] == first["final_return"]
+
+
+def _plant(folder, n, age_s, size=1024, now=None):
+    """``n`` files of ``size`` bytes in ``folder``, last used and written ``age_s`` seconds ago
+    (the i-th one i seconds earlier still)."""
+    import os
+    import time
+
+    now = time.time() if now is None else now
+    paths = []
+    for i in range(n):
+        p = folder / f"planted_{age_s}_{i}-cache"
+        p.write_bytes(b"x" * size)
+        os.utime(p, (now - age_s - i, now - age_s - i))
+        paths.append(p)
+    return paths
+
+
+def test_prune_deletes_the_least_recently_used_down_to_the_bound(tmp_path):
+    now = 1_000_000.0
+    old = _plant(tmp_path, 4, age_s=3600, now=now)       # old[3] is the oldest
+    recent = _plant(tmp_path, 2, age_s=600, now=now)
+    young = _plant(tmp_path, 2, age_s=10, now=now)       # being written, perhaps: never deleted
+    (tmp_path / "sub").mkdir()                           # folders are not entries
+    assert compile_cache.prune(str(tmp_path), 8 * 1024, now=now) == 0           # fits: nothing deleted
+    assert compile_cache.prune(str(tmp_path), 5 * 1024, now=now) == 3           # 8 KiB -> 5 KiB
+    assert [p.exists() for p in old] == [True, False, False, False]
+    assert all(p.exists() for p in recent + young)
+    assert compile_cache.prune(str(tmp_path), 0, now=now) == 3                  # all but the young ones
+    assert [p.exists() for p in old + recent + young] == [False] * 6 + [True] * 2
+    assert (tmp_path / "sub").is_dir()
+    assert compile_cache.prune(str(tmp_path / "missing"), 0, now=now) == 0
+
+
+def test_a_file_read_lately_counts_as_used(tmp_path):
+    import os
+
+    now = 1_000_000.0
+    a, b = _plant(tmp_path, 2, age_s=3600, now=now)   # b written earlier than a
+    os.utime(b, (now - 100, now - 3601))               # ... but read 100 s ago
+    assert compile_cache.prune(str(tmp_path), 1024, now=now) == 1
+    assert b.exists() and not a.exists()
+
+
+def test_size_bound_from_the_environment(monkeypatch):
+    monkeypatch.delenv(compile_cache.MAX_ENV, raising=False)
+    assert compile_cache.max_cache_bytes() == 4 * 2**30
+    for value, expected in (("0.5", 2**29), ("0", None), ("inf", None), (" 2 ", 2 * 2**30)):
+        monkeypatch.setenv(compile_cache.MAX_ENV, value)
+        assert compile_cache.max_cache_bytes() == expected
+    for bad in ("four", "-1", "nan", "4GB"):
+        monkeypatch.setenv(compile_cache.MAX_ENV, bad)
+        with pytest.raises(ValueError, match="GiB"):
+            compile_cache.max_cache_bytes()
