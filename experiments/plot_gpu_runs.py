@@ -29,6 +29,7 @@ LABELS = {
     "learn_auto": "AutoExpectRL, hopper",
     "learn_dr": "ExpectRL a=0.3 + DR, hopper3",
     "fast": "num_envs 100, solver 4/8",
+    "ne10": "num_envs 10, solver 4/8",
     "naive": "num_envs 1, XML solver 100/50",
 }
 
