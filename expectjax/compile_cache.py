@@ -15,7 +15,9 @@ flags, the devices and the jax / jaxlib versions, and load one instead of compil
   bound): when :func:`enable` finds it larger, it deletes the entries used longest ago (by
   access time, then write time) until it fits, sparing those younger than a minute (another
   process may be writing them; a value that is not a number warns and keeps the default).
-  jax's own size bound needs ``filelock``; this needs nothing.
+  jax's own size bound needs ``filelock``; this needs nothing. The bound applies to a folder
+  :func:`enable` sets; one that jax already has (set in code, or through jax's own
+  ``JAX_COMPILATION_CACHE_DIR`` without ``$EXPECTJAX_COMPILE_CACHE``) is left to jax as it is.
 
 Delete the folder at will (``rm -rf ~/.cache/expectjax``).
 Timing scripts (``experiments/bench.py``, ``env_solver_probe.py``, ``update_probe.py``) do not
@@ -30,6 +32,8 @@ import warnings
 ENV = "EXPECTJAX_COMPILE_CACHE"
 MAX_ENV = "EXPECTJAX_COMPILE_CACHE_MAX_GB"
 DEFAULT_MAX_GB = 4.0
+_DEFAULT_MAX_BYTES = int(DEFAULT_MAX_GB * 2**30)
+_ACCEPTED = "accepted: a number of GiB >= 0; 0 or inf for no bound"
 _OFF = ("0", "off", "false", "no", "none")
 _STATS = {"loaded": 0, "stored": 0, "saved_s": 0.0, "pruned": 0}  # this process's cache traffic (jax.monitoring events)
 _listening = False
@@ -77,7 +81,7 @@ def enable(path: str | None = None) -> str | None:
     except ValueError as e:  # the cache only saves time: a bad bound warns, and the default holds
         warnings.warn(f"expectjax: {MAX_ENV}={e}; keeping the default bound of {DEFAULT_MAX_GB:g} GiB",
                       RuntimeWarning, stacklevel=2)
-        max_bytes = int(DEFAULT_MAX_GB * 2**30)
+        max_bytes = _DEFAULT_MAX_BYTES
     if max_bytes is not None:
         _STATS["pruned"] += prune(path, max_bytes)
     jax.config.update("jax_compilation_cache_dir", path)
@@ -89,13 +93,13 @@ def max_cache_bytes() -> int | None:
     """The size bound ``$EXPECTJAX_COMPILE_CACHE_MAX_GB`` asks for, in bytes (None: no bound)."""
     raw = os.environ.get(MAX_ENV, "").strip()
     if not raw:
-        return int(DEFAULT_MAX_GB * 2**30)
+        return _DEFAULT_MAX_BYTES
     try:
         gb = float(raw)
     except ValueError:
-        raise ValueError(f"{raw!r} is not a number (accepted: a number of GiB >= 0; 0 or inf for no bound)") from None
+        raise ValueError(f"{raw!r} is not a number ({_ACCEPTED})") from None
     if gb < 0 or gb != gb:
-        raise ValueError(f"{raw!r} is negative or NaN (accepted: a number of GiB >= 0; 0 or inf for no bound)")
+        raise ValueError(f"{raw!r} is negative or NaN ({_ACCEPTED})")
     return None if gb == 0 or gb == float("inf") else int(gb * 2**30)
 
 

@@ -2,6 +2,8 @@
 the same program loads it from disk and computes exactly what a compiled one computes."""
 
 import json
+import os
+import time
 
 import pytest
 from cli_helpers import cli, param_bytes
@@ -39,8 +41,12 @@ def _run(out, cache, jax_dir, extra=None):
 def test_second_run_loads_its_programs_and_computes_the_same(tmp_path):
     cache = tmp_path / "cache"
     first = _run(tmp_path / "a", str(cache), str(cache))
-    stale = _plant(cache, 3, age_s=7200)  # old entries that a size bound must delete (the real ones are young)
-    second = _run(tmp_path / "b", str(cache), str(cache), {compile_cache.MAX_ENV: "1e-6"})  # ~1 KiB
+    # old entries, and a bound that the first run's programs alone fit: the stale ones must go
+    # first and the programs stay, however long ago the first run wrote them
+    real_bytes = sum(p.stat().st_size for p in cache.iterdir() if p.is_file())
+    stale = _plant(cache, 3, age_s=7200)
+    bound_gb = repr((real_bytes + 512) / 2**30)
+    second = _run(tmp_path / "b", str(cache), str(cache), {compile_cache.MAX_ENV: bound_gb})
     assert first["compile_cache"]["entries_pruned"] == 0 and second["compile_cache"]["entries_pruned"] == 3
     assert not any(p.exists() for p in stale)
     assert first["compile_cache"]["folder"] == str(cache)
@@ -61,9 +67,6 @@ def test_second_run_loads_its_programs_and_computes_the_same(tmp_path):
 def _plant(folder, n, age_s, size=1024, now=None):
     """``n`` files of ``size`` bytes in ``folder``, last used and written ``age_s`` seconds ago
     (the i-th one i seconds earlier still)."""
-    import os
-    import time
-
     now = time.time() if now is None else now
     paths = []
     for i in range(n):
@@ -91,8 +94,6 @@ def test_prune_deletes_the_least_recently_used_down_to_the_bound(tmp_path):
 
 
 def test_a_file_read_lately_counts_as_used(tmp_path):
-    import os
-
     now = 1_000_000.0
     a, b = _plant(tmp_path, 2, age_s=3600, now=now)   # b written earlier than a
     os.utime(b, (now - 100, now - 3601))               # ... but read 100 s ago
