@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import expectjax._mjx_import  # noqa: F401  (first: MJX's import-time prints go to stderr)
 import jax
 import jax.numpy as jnp
 import numpy as np

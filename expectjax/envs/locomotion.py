@@ -28,6 +28,7 @@ import types
 import warnings
 from typing import ClassVar
 
+import expectjax._mjx_import  # noqa: F401  (first: MJX's import-time prints go to stderr)
 import jax
 import jax.numpy as jnp
 import mujoco
