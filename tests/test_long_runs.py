@@ -23,7 +23,7 @@ def uninterrupted(tmp_path_factory):
     out = tmp_path_factory.mktemp("whole") / "run"
     r = cli(TINY + [f"out={out}"])
     assert r.returncode == 0, r.stderr[-2000:]
-    # stdout is the summary and nothing else (mujoco-mjx 3.x prints on stdout at import; see
+    # stdout is the summary and nothing else (mujoco-mjx prints on stdout at import; see
     # expectjax/_mjx_import.py), so `python -m expectjax.run ... | jq` works
     summary = json.loads((out / "summary.json").read_text())
     assert json.loads(r.stdout) == {k: v for k, v in summary.items() if k != "memory_plan"}, r.stdout[:500]
