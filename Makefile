@@ -1,6 +1,6 @@
 PY ?= python
 
-.PHONY: install test bench smoke
+.PHONY: install test bench smoke gpu-bench
 
 install:
 	$(PY) -m pip install -e ".[test]"
@@ -15,3 +15,9 @@ smoke:
 
 bench:
 	$(PY) experiments/bench.py
+
+# the GPU benchmark suite (experiments/gpu_suite.sh): make gpu-bench OUT=FOLDER [PHASE=bench|update|envstep|ant] [BUDGET_S=SECONDS]
+PHASE ?= bench
+gpu-bench:
+	@if [ -z "$(OUT)" ]; then echo "make gpu-bench: set OUT=FOLDER, the folder that receives the JSON results" >&2; exit 2; fi
+	OUT="$(OUT)" BUDGET_S="$(BUDGET_S)" PY="$(PY)" bash experiments/gpu_suite.sh $(PHASE)

@@ -47,7 +47,7 @@ class Config:
     train_freq: int = 100  # transitions collected per iteration (over all env slots of a run)
     gradient_steps: int = 100  # gradient steps per iteration (update-to-data ratio 1 by default)
     hidden: List[int] = field(default_factory=lambda: [400, 300])
-    # --- update program (speed only: the same arithmetic, see experiments/BENCHMARKS.md) -------
+    # --- update program (speed only: the same arithmetic, see docs/performance.md) -------
     update_unroll: int = 1  # unroll factor of the scan over delay cycles (and the cycle's own critic steps when > 1)
     fused_adam: bool = False  # one Adam pass over each network's parameters flattened into one vector (optax.flatten)
     # --- AutoExpectRL --------------------------------------------------------------------

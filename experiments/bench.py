@@ -194,7 +194,7 @@ def main(argv=None) -> int:
     vruns = None if a.variant_only_runs is None else {int(x) for x in a.variant_only_runs.split(",")}
     vnes = None if a.variant_only_num_envs is None else {int(x) for x in a.variant_only_num_envs.split(",")}
     # order: the naive rows, then each (env, R, num_envs) that has variants with its variants (the
-    # before/after pairs, most wanted if a call is cut short), then the rest of the grid
+    # before/after pairs, most wanted if a run is cut short), then the rest of the grid
     naive_cfgs = [] if a.skip_naive else [(e, 1, 1, {}) for e in envs_]
     grid = [(e, r, n) for e in envs_ for r in runs for n in nes if (r, n) != (1, 1)]
     with_v = [g for g in grid if variants and (vruns is None or g[1] in vruns) and (vnes is None or g[2] in vnes)]

@@ -1,6 +1,6 @@
 """Figures and a summary table of the GPU learning runs kept under experiments/results/.
 
-    python experiments/plot_gpu_runs.py [FOLDER [TITLE]]   (default: experiments/results/h100_20261212_s2)
+    python experiments/plot_gpu_runs.py [FOLDER [TITLE]]   (default: experiments/results/h100_20261212_learning)
 
 Reads each run folder's metrics.jsonl / runs.json / config.json (the files
 ``python -m expectjax.run`` writes) and writes into the same folder:
@@ -52,7 +52,7 @@ def read_evals(p: Path, steps: int) -> list:
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    root = Path(argv[0] if argv else "experiments/results/h100_20261212_s2")
+    root = Path(argv[0] if argv else "experiments/results/h100_20261212_learning")
     folders = sorted(p for p in root.iterdir() if (p / "metrics.jsonl").is_file())
     if not folders:
         print(f"no run folders (with metrics.jsonl) under {root}", file=sys.stderr)

@@ -3,8 +3,8 @@
 Used by bench.py, env_solver_probe.py and rejax_compare.py (``--precompile N``): each worker
 reruns the script with ``--compile-only --only I`` and prints one JSON line; the parent then
 times the programs one at a time and loads them from the cache. Measured on a 16-core H100
-host (experiments/BENCHMARKS.md): XLA:GPU compiles are multi-threaded, so more than two or
-three workers make every compile slower; keep N small.
+host (docs/performance.md): XLA:GPU compiles are multi-threaded, so more than two or three
+workers make every compile slower (14 made each 3-4x slower); keep N small.
 """
 
 from __future__ import annotations

@@ -11,10 +11,11 @@ Gymnasium-parity MJX hopper, all at UTD 1: on the Brax hopper at num_envs 1 (the
 sequencing) and at --num-envs (the fast setting), on ours at --num-envs. Rejax's TD3 fixes its
 networks at 64 x 64 (swish), so ours default to --hidden 64,64 here. Compile time is reported
 apart from the timed run; ``--precompile N`` compiles the rows first in N processes (keep N
-small: experiments/precompile.py). Needs on the device machine: rejax 0.1.3, gymnax 0.0.9
-(1.0 breaks rejax), distrax, tfp-nightly, dm-tree, gast, decorator, six, carried as wheels:
+small: experiments/precompile.py). Needs, beside expectjax: rejax 0.1.3, gymnax 0.0.9
+(1.0 breaks rejax), distrax, tfp-nightly, dm-tree, gast, decorator, six; as wheels:
 ``pip download --no-deps -d .whl_extra --python-version 3.12 --only-binary=:all: rejax==0.1.3
-gymnax==0.0.9 distrax tfp-nightly dm-tree gast decorator six``, then carry ``.whl_extra``.
+gymnax==0.0.9 distrax tfp-nightly dm-tree gast decorator six``, then install from ``.whl_extra``
+on a machine without network access.
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ paper hyperparameters: batch 100, policy delay 2, [400, 300]) for R runs, fills 
 replay buffer with random transitions, and times one jitted program that is exactly the
 learning half of a training iteration: ``vmap`` over runs of ``Trainer.learn`` (the scan of
 gradient_steps / policy_delay delay cycles that training runs), state donated. It compiles in seconds (no
-MJX), so one device call can time many variants; training's ``ms / iteration`` minus this is
+MJX), so one short GPU job can time many variants; training's ``ms / iteration`` minus this is
 the collection's share. The memory-traffic floor printed beside each row counts, per run and
 gradient step, the parameter, gradient, Adam-moment and target bytes that must move
 (read + write) -- a lower bound that ignores activations and launch latency.

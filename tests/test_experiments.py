@@ -196,7 +196,7 @@ def test_precompile_worker_argv_and_bench_variants():
 
 def test_precompile_workers_die_with_their_parent(tmp_path):
     """A parent stopped by SIGTERM (``timeout``) kills its compile workers: left running, they
-    kept compiling and slowed the next GPU phase of a device call 3x (BENCHMARKS.md)."""
+    keep compiling and slow whatever runs next on the machine (docs/performance.md)."""
     import os
     import signal
     import subprocess

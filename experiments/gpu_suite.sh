@@ -1,0 +1,77 @@
+#!/usr/bin/env bash
+# The GPU benchmark suite, one phase per invocation, one program compiling at a time.
+#
+#   OUT=FOLDER [BUDGET_S=SECONDS] bash experiments/gpu_suite.sh PHASE [ARGS...]
+#   make gpu-bench OUT=FOLDER [PHASE=bench] [BUDGET_S=SECONDS]
+#
+# PHASE:
+#   bench    training throughput: the naive row, hopper3 R = 40 and 200 x 100 env slots, R = 40
+#            with each update option (update_unroll=5, fused_adam=true, both); then Rejax's TD3
+#            side by side (needs rejax: experiments/rejax_compare.py); then the R = 40 row again
+#            with XLA:GPU command buffers for loops and conditionals
+#   update   the update alone (experiments/update_probe.py): R in {1, 40, 200} x the update
+#            options, then R in {40, 200} with command buffers (compiles in seconds: no MJX)
+#   envstep  env step cost of hopper, walker2d, humanoidstandup at 1 / 400 / 4096 envs, shipped
+#            solver settings vs the XML's (experiments/env_solver_probe.py)
+#   ant      ant3 training throughput: the naive row and R = 40 x 100 env slots
+#
+# OUT (required): the folder that receives the results, one JSON per step of the phase, written
+# as each row finishes, so a phase that is cut keeps what it measured; gpu.txt names the card.
+# BUDGET_S (optional): a time limit for the whole phase in seconds; each step gets a share of
+# what is left. Default: no limit.
+# ARGS go to the phase's first script (argparse keeps an option's last value), e.g.
+#   OUT=out bash experiments/gpu_suite.sh envstep --envs humanoidstandup
+set -u
+PY=${PY:-python}
+HERE=$(cd "$(dirname "$0")" && pwd)
+usage="usage: OUT=FOLDER [BUDGET_S=SECONDS] bash experiments/gpu_suite.sh bench|update|envstep|ant [ARGS...]"
+
+if [ $# -lt 1 ]; then echo "gpu_suite.sh: no phase given; $usage" >&2; exit 2; fi
+PHASE=$1; shift
+case "$PHASE" in
+  bench|update|envstep|ant) ;;
+  *) echo "gpu_suite.sh: unknown phase '$PHASE'; accepted: bench, update, envstep, ant" >&2; exit 2 ;;
+esac
+if [ -z "${OUT:-}" ]; then
+  echo "gpu_suite.sh: OUT is not set; set OUT=FOLDER, the folder that receives the JSON results" >&2; exit 2
+fi
+BUDGET_S=${BUDGET_S:-}
+if [ -n "$BUDGET_S" ] && ! [[ "$BUDGET_S" =~ ^[1-9][0-9]*$ ]]; then
+  echo "gpu_suite.sh: BUDGET_S='$BUDGET_S' is not a positive whole number of seconds (leave it unset for no limit)" >&2; exit 2
+fi
+mkdir -p "$OUT" || { echo "gpu_suite.sh: cannot create OUT='$OUT'" >&2; exit 2; }
+export PYTHONUNBUFFERED=1
+DEADLINE=${BUDGET_S:+$((SECONDS + BUDGET_S))}
+
+# step PERCENT SCRIPT ARGS...: SCRIPT with PERCENT % of the time left (all of it without a budget)
+step() { local pct=$1 script=$2; shift 2
+  if [ -z "$DEADLINE" ]; then "$PY" "$HERE/$script" "$@"; return; fi
+  local limit=$(( (DEADLINE - SECONDS) * pct / 100 ))
+  if [ "$limit" -le 0 ]; then echo "gpu_suite.sh: budget spent, $script not run" >&2; return 0; fi
+  timeout "$limit" "$PY" "$HERE/$script" "$@"; }
+CMDBUF="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
+HOPPER40=(bench.py --envs hopper3 --runs 40 --num-envs 100 --iters 20)
+
+if command -v nvidia-smi >/dev/null; then
+  nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
+fi
+case "$PHASE" in
+  bench)
+    step 60 "${HOPPER40[@]}" --runs 40,200 --variant update_unroll=5 --variant fused_adam=true \
+      --variant update_unroll=5,fused_adam=true --variant-only-runs 40 --variant-only-num-envs 100 \
+      --out "$OUT/bench.json" "$@"
+    step 75 rejax_compare.py --seeds 40 --steps 10000 --num-envs 100 --out "$OUT/rejax.json"
+    # command buffers (CUDA graphs): fewer kernel launches, same program; its own process,
+    # since XLA_FLAGS is read when jax starts
+    XLA_FLAGS="${XLA_FLAGS:-} $CMDBUF" step 100 "${HOPPER40[@]}" --skip-naive --out "$OUT/bench_cmdbuf.json" ;;
+  update)
+    step 75 update_probe.py --runs 1,40,200 --variant base --variant update_unroll=5 --variant fused_adam=true \
+      --variant update_unroll=5,fused_adam=true --out "$OUT/update.json" "$@"
+    XLA_FLAGS="${XLA_FLAGS:-} $CMDBUF" step 100 update_probe.py --runs 40,200 --variant base \
+      --variant update_unroll=5,fused_adam=true --label cmdbuf --out "$OUT/update_cmdbuf.json" ;;
+  envstep)
+    step 100 env_solver_probe.py --skip-deviation --envs hopper,walker2d,humanoidstandup --scan-steps 10 \
+      --repeats 2 --out "$OUT/env_step.json" "$@" ;;
+  ant)
+    step 100 bench.py --envs ant3 --runs 40 --num-envs 100 --iters 10 --out "$OUT/bench_ant.json" "$@" ;;
+esac
