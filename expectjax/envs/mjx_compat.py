@@ -52,7 +52,7 @@ def _release(version: str) -> tuple[int, int]:
 def check_versions(mujoco_version: str, mjx_version: str | None) -> None:
     """Fails with a readable message on a MuJoCo / MJX pair that cannot load a model.
 
-    ``mujoco-mjx`` 3.17 pairs with ``mujoco`` 4.0 (the device machine's pair); ``mujoco`` 4.1's
+    ``mujoco-mjx`` 3.17 pairs with ``mujoco`` 4.0 (the pair the GPU runs used); ``mujoco`` 4.1's
     ``MjModel`` no longer has fields that ``mujoco-mjx`` 3.17 reads (``geom_solmix``), so the
     pair (4.1, 3.17) fails deep inside ``mjx.put_model`` with an AttributeError. pip's resolver
     picks a good pair on a fresh install; an upgrade of one package alone does not.
