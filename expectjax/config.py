@@ -9,15 +9,14 @@ user's own.
 from __future__ import annotations
 
 import dataclasses
+import typing
 from dataclasses import dataclass, field
 from typing import Any, Callable, List, Optional
 
+from expectjax.envs.registry import TOY_ENV  # noqa: F401  (expectjax.toy.PointMass, registered like any env)
+from expectjax.errors import ConfigError
+
 ALGOS = ("td3", "td3_single", "expectrl", "auto")
-TOY_ENV = "pointmass"  # expectjax.toy.PointMass: a seconds-to-compile env for tests and demos
-
-
-class ConfigError(ValueError):
-    """A bad configuration: the message names the key and what it accepts."""
 
 
 @dataclass
@@ -104,42 +103,83 @@ def _paper() -> dict[str, Any]:
 
 PRESETS: dict[str, Callable[[], dict[str, Any]]] = {"paper": _paper, "smoke": _smoke}
 FIELDS = tuple(f.name for f in dataclasses.fields(Config))
-INT_FIELDS = tuple(f.name for f in dataclasses.fields(Config) if f.type in ("int", "Optional[int]", int))
 
 
-def _normalise(arg: str) -> str:
-    """``alpha=0.2,0.3`` is the natural way to write a sweep; OmegaConf wants ``[0.2,0.3]``."""
+def _field_kinds(schema) -> tuple[set[str], set[str]]:
+    """The schema's integer fields and list fields (from the dataclass annotations)."""
+    hints = typing.get_type_hints(schema)
+    ints, lists = set(), set()
+    for f in dataclasses.fields(schema):
+        t = hints.get(f.name, f.type)
+        args = [a for a in typing.get_args(t) if a is not type(None)]
+        base = args[0] if typing.get_origin(t) is typing.Union and len(args) == 1 else t
+        if base is int:
+            ints.add(f.name)
+        elif typing.get_origin(base) in (list, tuple):
+            lists.add(f.name)
+    return ints, lists
+
+
+INT_FIELDS = tuple(sorted(_field_kinds(Config)[0]))
+
+
+def _normalise(arg: str, ints=INT_FIELDS, lists=("alpha", "arms", "hidden")) -> str:
+    """``alpha=0.2,0.3`` is the natural way to write a sweep; OmegaConf wants ``[0.2,0.3]``;
+    ``steps=1e6`` and ``steps=1_000_000`` mean an integer."""
     key, sep, value = arg.partition("=")
-    if sep and key in INT_FIELDS:  # steps=1e6 and steps=1_000_000 mean an integer
+    if sep and key in ints:
         try:
             f = float(value)
             if f.is_integer():
                 return f"{key}={int(f)}"
         except ValueError:
             pass
-    if sep and key in ("alpha", "arms", "hidden") and value not in ("null", "") and not value.startswith("["):
+    if sep and key in lists and value not in ("null", "") and not value.startswith("["):
         return f"{key}=[{value}]"
     return arg
 
 
-def check_dotlist(args, fields, error=ConfigError, example="env=hopper3 alpha=0.3") -> list[str]:
+def check_dotlist(args, fields, error=ConfigError, example="env=hopper3 alpha=0.3", accepted_note="") -> list[str]:
     """The non-blank ``key=value`` strings of ``args``; raises ``error`` naming a malformed one or
-    an unknown key (shared by the training and the evaluation command lines)."""
+    an unknown key."""
     args = [a for a in args if a.strip()]
     for a in args:
         if "=" not in a or a.startswith("="):
             raise error(f"malformed override {a!r}: write key=value, e.g. {example}")
         key = a.split("=", 1)[0]
         if key not in fields:
-            raise error(f"unknown key {key!r}; accepted keys: {', '.join(fields)}")
+            raise error(f"unknown key {key!r}; accepted keys: {', '.join(fields)}{accepted_note}")
     return args
 
 
-def parse(args: list[str] | tuple[str, ...] = ()) -> Config:
-    """Builds a validated Config from ``key=value`` strings (preset first, then the rest)."""
+def parse_dotlist(args, schema, *, error=ConfigError, example="env=hopper3 alpha=0.3", base=(),
+                  accepted_note=""):
+    """The one ``key=value`` parser of every command line and script: an instance of the
+    dataclass ``schema`` from ``args`` (after the ``base`` dotlist, e.g. a preset's), typed and
+    checked by OmegaConf. Lists may be written ``a,b``; integers ``1e6`` or ``1_000_000``. A
+    malformed argument, an unknown key or a bad value raises ``error`` in one line naming it."""
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
+    fields = tuple(f.name for f in dataclasses.fields(schema))
+    args = check_dotlist(args, fields, error, example, accepted_note)
+    ints, lists = _field_kinds(schema)
+    try:
+        cfg = OmegaConf.structured(schema)
+        if base:
+            cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(list(base)))
+        cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist([_normalise(a, ints, lists) for a in args]))
+    except OmegaConfBaseException as e:
+        key = getattr(e, "full_key", None) or "?"
+        raise error(f"bad value for {key!r}: {_first_line(e)}") from None
+    return OmegaConf.to_object(cfg)
+
+
+def parse(args: list[str] | tuple[str, ...] = ()) -> Config:
+    """Builds a validated Config from ``key=value`` strings (preset first, then the rest).
+
+    Pure: no JAX backend starts and MJX is not imported; the device count (``devices=N``) is
+    checked when the run starts (:func:`expectjax.sharding.check_device_count`)."""
     args = check_dotlist(args, FIELDS, ConfigError, "env=hopper3 alpha=0.3")
     preset = "paper"
     for a in args:
@@ -147,17 +187,9 @@ def parse(args: list[str] | tuple[str, ...] = ()) -> Config:
             preset = a.split("=", 1)[1]
     if preset not in PRESETS:
         raise ConfigError(f"preset={preset!r} is not known; accepted: {', '.join(PRESETS)}")
-    schema = OmegaConf.structured(Config)
     preset_args = [f"{k}={_dump(v)}" for k, v in PRESETS[preset]().items()]
-    try:
-        cfg = OmegaConf.merge(schema, OmegaConf.from_dotlist(preset_args))
-        cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist([_normalise(a) for a in args]))
-    except OmegaConfBaseException as e:
-        key = getattr(e, "full_key", None) or "?"
-        raise ConfigError(f"bad value for {key!r}: {_first_line(e)}") from None
-    config: Config = OmegaConf.to_object(cfg)
+    config: Config = parse_dotlist(args, Config, base=preset_args)
     validate(config)
-    check_device_count(config)
     return config
 
 
@@ -190,9 +222,9 @@ def _first_line(e: Exception) -> str:
 
 def validate(c: Config) -> None:
     """Raises ConfigError naming the key and what it accepts."""
-    from expectjax import envs
+    from expectjax.envs import registry
 
-    names = tuple(envs.ENV_NAMES) + tuple(envs.SET_NAMES) + (TOY_ENV,)
+    names = registry.NAMES
     if c.env not in names:
         raise ConfigError(f"env={c.env!r} is not known; accepted: {', '.join(names)}")
     if c.algo not in ALGOS:
@@ -231,10 +263,10 @@ def validate(c: Config) -> None:
         raise ConfigError(f"tau must lie in (0, 1]; got {c.tau}")
     if not c.hidden or any(h < 1 for h in c.hidden):
         raise ConfigError(f"hidden must list positive layer widths, e.g. hidden=400,300; got {c.hidden}")
-    if c.dr and c.env in envs.ENV_NAMES:  # the toy has a set of its own
+    if c.dr and c.env in registry.ENV_NAMES:  # the toy has a set of its own
         raise ConfigError(
             f"dr=true needs a robust set (e.g. env={c.env}1..3): env={c.env!r} has no uncertainty set; "
-            f"accepted: {', '.join(envs.SET_NAMES)}"
+            f"accepted: {', '.join(registry.SET_NAMES)}"
         )
     if c.algo == "auto" and c.dr:
         raise ConfigError(
@@ -278,20 +310,6 @@ def _validate_devices(c: Config) -> None:
             raise ConfigError(f"coordinator must be HOST:PORT of process 0 (e.g. 10.0.0.1:12345); got {c.coordinator!r}")
         if not c.out and not c.resume:
             raise ConfigError("a multi-process run needs out=FOLDER, the same folder (on a shared file system) for every process")
-
-
-def check_device_count(c: Config) -> None:
-    """devices=N must not exceed this process's devices. Asks JAX for the count (initialising its
-    backend), so only for a single-process config: a multi-process one is checked once
-    jax.distributed is up (expectjax.sharding.make_mesh)."""
-    import os
-
-    d = str(c.devices).strip().lower()
-    if d == "all" or multi_process(c) or os.environ.get("JAX_COORDINATOR_ADDRESS"):
-        return
-    from expectjax import sharding
-
-    sharding.make_mesh(d)  # raises ConfigError naming the local device count
 
 
 DEFAULT_ALPHA = 0.3

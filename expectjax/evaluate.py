@@ -36,7 +36,6 @@ import csv
 import dataclasses
 import io
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -47,6 +46,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from expectjax import compile_cache
+from expectjax.envs.robust import UncertaintySetLike
+from expectjax.errors import EvalError
+from expectjax.io import write_json_atomic, write_text_atomic
+from expectjax.layout import RunFolder
 from expectjax.train import tree_where
 
 __all__ = [
@@ -322,7 +325,7 @@ def grid_and_reference(ev: Evaluator, params, head, *, points_per_dim: int, epis
     Returns ``(points (K, D), grid returns ([R,] K, E), reference returns ([R,] E), chunk used)``;
     K = 0 when ``nominal_only`` or the env has no uncertainty set (D = 0).
     """
-    uset = ev.env.uset
+    uset: UncertaintySetLike = ev.env.uset
     D = _set_dim(uset)
     ref = np.asarray(uset.reference, np.float32).reshape(1, D)
     points = ref[:0] if nominal_only or D == 0 else np.asarray(uset.grid(points_per_dim), np.float32).reshape(-1, D)
@@ -332,10 +335,6 @@ def grid_and_reference(ev: Evaluator, params, head, *, points_per_dim: int, epis
 
 
 # ------------------------------------------------------------------------------ impure shell
-class EvalError(ValueError):
-    """Bad evaluation input: the message says what is wrong and what is accepted."""
-
-
 @dataclasses.dataclass
 class EvalArgs:
     run: Optional[str] = None  # a finished output folder of `python -m expectjax.run` (required)
@@ -360,19 +359,9 @@ Keys (default):"""
 
 
 def parse_args(argv: Sequence[str]) -> EvalArgs:
-    from omegaconf import OmegaConf
-    from omegaconf.errors import OmegaConfBaseException
+    from expectjax.config import parse_dotlist
 
-    from expectjax.config import check_dotlist
-
-    argv = check_dotlist(argv, EVAL_FIELDS, EvalError, "run=runs/hopper1-td3 grid=10")
-    try:
-        cfg = OmegaConf.merge(OmegaConf.structured(EvalArgs), OmegaConf.from_dotlist(argv))
-    except OmegaConfBaseException as e:
-        key = getattr(e, "full_key", None) or "?"
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise EvalError(f"bad value for {key!r}: {msg}") from None
-    args: EvalArgs = OmegaConf.to_object(cfg)
+    args: EvalArgs = parse_dotlist(argv, EvalArgs, error=EvalError, example="run=runs/hopper1-td3 grid=10")
     validate_args(args)
     return args
 
@@ -397,12 +386,12 @@ def check_run_folder(folder) -> Path:
     p = Path(folder)
     if not p.is_dir():
         raise EvalError(f"run={str(folder)!r}: no such folder")
-    missing = [f for f in ("config.json", "runs.json") if not (p / f).is_file()]
+    rf = RunFolder(p)
+    missing = [f.name for f in (rf.config, rf.runs) if not f.is_file()]
     if missing:
         raise EvalError(f"run={str(folder)!r} is not a training output folder: missing {', '.join(missing)}")
-    runs = json.loads((p / "runs.json").read_text())
-    absent = [f"params/run{r['index']}_{r['name']}.msgpack" for r in runs
-              if not (p / "params" / f"run{r['index']}_{r['name']}.msgpack").is_file()]
+    absent = [str(rf.params(r["index"], r["name"]).relative_to(p)) for r in rf.read_runs()
+              if not rf.params(r["index"], r["name"]).is_file()]
     if absent:
         raise EvalError(f"run={str(folder)!r} is not finished: missing {', '.join(absent[:3])}"
                         + (f" and {len(absent) - 3} more" if len(absent) > 3 else ""))
@@ -424,17 +413,17 @@ def load_run_folder(folder) -> LoadedRuns:
     from flax import serialization
 
     from expectjax import config as config_lib
-    from expectjax.run import make_env
+    from expectjax.envs.registry import make_env
     from expectjax.train import make_train
 
-    p = check_run_folder(folder)
-    config = config_lib.from_dict(json.loads((p / "config.json").read_text()))
-    runs = json.loads((p / "runs.json").read_text())
+    rf = RunFolder(check_run_folder(folder))
+    config = config_lib.from_dict(rf.read_config())
+    runs = rf.read_runs()
     env = make_env(config)
     trainer = make_train(config, env)
     actors, heads = [], []
     for r in runs:
-        blob = (p / "params" / f"run{r['index']}_{r['name']}.msgpack").read_bytes()
+        blob = rf.params(r["index"], r["name"]).read_bytes()
         d = serialization.msgpack_restore(blob)
         actors.append(d["actor"])
         heads.append(int(np.asarray(d["head"])))
@@ -442,14 +431,8 @@ def load_run_folder(folder) -> LoadedRuns:
     return LoadedRuns(config, env, trainer, runs, actor, np.asarray(heads, np.int32))
 
 
-def _set_dim(uset) -> int:
+def _set_dim(uset: UncertaintySetLike) -> int:
     return int(np.asarray(uset.reference).reshape(-1).shape[0])
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _num(x) -> Optional[float]:
@@ -471,10 +454,11 @@ def evaluate_run_folder(folder, grid: int = 10, episodes: int = 30, *, seed: int
                            episode_length=episode_length, memory_mb=memory_mb))
     t0 = time.time()
     loaded = load_run_folder(folder)
-    env, uset = loaded.env, loaded.env.uset
+    env = loaded.env
+    uset: UncertaintySetLike = env.uset
     D = _set_dim(uset)
     nominal_only = nominal_only or D == 0
-    names = list(getattr(uset, "names", ())) or [f"omega{i}" for i in range(D)]
+    names = list(uset.names)
     ref = np.asarray(uset.reference, np.float32).reshape(D)
     if D == 0 and progress:
         print(f"expectjax.evaluate: env {loaded.config.env!r} has no uncertainty set: nominal evaluation only",
@@ -507,7 +491,7 @@ def evaluate_run_folder(folder, grid: int = 10, episodes: int = 30, *, seed: int
         "algo": loaded.config.algo,
         "dr": loaded.config.dr,
         "nominal_only": bool(nominal_only),
-        "set": {"name": getattr(uset, "name", loaded.config.env), "names": names, "low": np.asarray(uset.low).tolist(),
+        "set": {"name": uset.name, "names": names, "low": np.asarray(uset.low).tolist(),
                 "high": np.asarray(uset.high).tolist(), "reference": ref.tolist()},
         "eval": {"grid": None if nominal_only else grid, "episodes": episodes, "seed": seed, "chunk": chunk_used,
                  "runs_per_program": len(loaded.runs), "device": str(jax.devices()[0]),
@@ -520,9 +504,9 @@ def evaluate_run_folder(folder, grid: int = 10, episodes: int = 30, *, seed: int
         "wall_s": round(time.time() - t0, 2),
     }
     if write:
-        p = Path(folder)
-        _write_atomic(p / "eval.csv", _csv_text(result, grid_ret, nom_ret))
-        _write_atomic(p / "eval.json", json.dumps(result, indent=2))
+        rf = RunFolder(folder)
+        write_text_atomic(rf.eval_csv, _csv_text(result, grid_ret, nom_ret))
+        write_json_atomic(rf.eval_json, result)
     return result
 
 
@@ -567,7 +551,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if r["worst"] is not None:
             msg += f", worst {r['worst']:.2f} at {r['worst_point']}, average {r['average']:.2f}"
         print(msg)
-    print(f"wrote {Path(a.run) / 'eval.json'} and eval.csv ({res['wall_s']} s)", file=sys.stderr)
+    print(f"wrote {RunFolder(a.run).eval_json} and eval.csv ({res['wall_s']} s)", file=sys.stderr)
     return 0
 
 

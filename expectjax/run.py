@@ -2,7 +2,7 @@
 
 Parses ``key=value`` overrides of :class:`expectjax.config.Config`, builds the env and the pure
 trainer, trains every run (seed x alpha) in one compiled program, chunk by chunk, and writes one
-output folder per invocation:
+output folder per invocation (file names: :class:`expectjax.layout.RunFolder`):
 
     config.json        the resolved config
     runs.json          the runs (index, seed, alpha) in program order
@@ -22,12 +22,16 @@ import sys
 import time
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
 from expectjax import config as config_lib
-from expectjax.config import Config, ConfigError
+from expectjax.config import Config
+from expectjax.envs.registry import make_env  # noqa: F401  (also expectjax.run.make_env)
+from expectjax.errors import ConfigError, MemoryPlanError, NonFiniteError
+from expectjax.io import write_bytes_atomic, write_json_atomic, write_text_atomic
+from expectjax.layout import RunFolder
 
 USAGE = """usage: python -m expectjax.run [key=value ...]
 
@@ -68,22 +72,6 @@ def run_specs(c: Config) -> list[RunSpec]:
     return specs
 
 
-def make_env(c: Config):
-    from expectjax import envs
-
-    if c.env == config_lib.TOY_ENV:
-        from expectjax.toy import PointMass
-
-        return PointMass()
-
-    overrides = {}
-    if c.solver_iterations is not None:
-        overrides["solver_iterations"] = c.solver_iterations
-    if c.ls_iterations is not None:
-        overrides["ls_iterations"] = c.ls_iterations
-    return envs.make(c.env, **overrides)
-
-
 def default_out(c: Config) -> Path:
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     tag = f"{c.env}-{c.algo}" + ("-dr" if c.dr else "")
@@ -101,41 +89,18 @@ def prepare_out(c: Config) -> Path:
     if out.exists() and any(out.iterdir()):
         if not c.overwrite:
             raise ConfigError(f"out={str(out)!r} exists and is not empty; pass overwrite=true or name another folder")
-        if not (out / "config.json").is_file():
+        if not RunFolder(out).is_run_folder():
             raise ConfigError(f"out={str(out)!r} is not empty and not a run folder (no config.json): not overwriting it")
     return out
 
 
 def clear_run_folder(out: Path) -> None:
-    if out.exists() and (out / "config.json").is_file():
+    if out.exists() and RunFolder(out).is_run_folder():
         shutil.rmtree(out)
-
-
-def write_json_atomic(path: Path, obj: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=2, default=_json_default)
-    os.replace(tmp, path)
-
-
-def _json_default(x):
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    raise TypeError(type(x))
 
 
 def _finite_or_none(x: float) -> Optional[float]:
     return None if not np.isfinite(x) else float(x)
-
-
-class NonFiniteError(RuntimeError):
-    """A run produced a non-finite loss or parameter."""
-
-
-class MemoryPlanError(ConfigError):
-    """The configuration cannot fit in device memory."""
 
 
 def _bytes(tree) -> int:
@@ -195,6 +160,7 @@ class Session:
         from expectjax.train import make_train
 
         self.c, self.out = c, out
+        self.folder = RunFolder(out)
         self.specs = run_specs(c)
         self.env = make_env(c)
         self.trainer = make_train(c, self.env)
@@ -236,7 +202,7 @@ class Session:
         from expectjax.checkpoint import Checkpointer
 
         if self.ckpt is None:
-            self.ckpt = Checkpointer(self.out / "checkpoints", keep=self.c.ckpt_keep)
+            self.ckpt = Checkpointer(self.folder.checkpoints, keep=self.c.ckpt_keep)
         return self.ckpt
 
     def save_checkpoint(self) -> None:
@@ -265,8 +231,8 @@ class Session:
                             out_shardings=sharding.row_sharding(self.mesh))(state)
         self.state, self.it = state, int(meta["it"])
         if self.is_main:
-            _truncate_jsonl(self.out / "metrics.jsonl", step)
-            _truncate_jsonl(self.out / "evals.jsonl", step)
+            _truncate_jsonl(self.folder.metrics, step)
+            _truncate_jsonl(self.folder.evals, step)
         return step
 
     # ------------------------------------------------------------------ the loop
@@ -275,7 +241,7 @@ class Session:
         if bad.size:
             names = ", ".join(f"run {self.specs[i].index} (seed {self.specs[i].seed}, alpha {self.specs[i].alpha})" for i in bad)
             good = self.ckpt.steps() if self.ckpt is not None else []
-            where = f"the last good checkpoint is step {good[-1]} in {self.out / 'checkpoints'} (resume=" \
+            where = f"the last good checkpoint is step {good[-1]} in {self.folder.checkpoints} (resume=" \
                     f"{self.out} continues from it)" if good else "no checkpoint was written yet"
             raise NonFiniteError(f"non-finite loss or parameters in {names} at step {step}; stopped; {where}")
 
@@ -292,7 +258,7 @@ class Session:
         if c.tensorboard and self.is_main:
             from tensorboardX import SummaryWriter
 
-            writer = SummaryWriter(str(out / "tb"))
+            writer = SummaryWriter(str(self.folder.tb))
         last_return = np.full(len(specs), np.nan)
         t0, it_start = time.time(), self.it
         t_compiled = None
@@ -300,7 +266,7 @@ class Session:
         bar = tqdm(total=total_iters * c.train_freq, initial=self.it * c.train_freq, unit="step", disable=not progress,
                    desc=f"{c.env} {c.algo}", dynamic_ncols=True)
         n_chunks = 0
-        with open(out / "metrics.jsonl" if self.is_main else os.devnull, "a") as log:
+        with open(self.folder.metrics if self.is_main else os.devnull, "a") as log:
             while self.it < total_iters:
                 n = min(chunk_iters, total_iters - self.it)
                 self.state, m = self._chunk(self.state, self.it, n)
@@ -386,7 +352,7 @@ class Session:
             key=jax.random.key(0), mesh=self._eval_mesh)
         nominal = nom_ret.mean(-1)
         grid = evaluate.summarize(grid_ret) if len(points) else None
-        with open(self.out / "evals.jsonl", "a") as f:
+        with open(self.folder.evals, "a") as f:
             for s in self.specs:
                 row = {"step": step, "run": s.index, "seed": s.seed, "alpha": s.alpha,
                        "nominal": _finite_or_none(nominal[s.index]),
@@ -404,13 +370,10 @@ class Session:
         st = sharding.to_host((self.state.actor, self.state.critic, jax.vmap(self.trainer.policy_head)(self.state)))
         if not self.is_main:
             return
-        (self.out / "params").mkdir(exist_ok=True)
         for s in self.specs:
             actor, critic, head = jax.tree_util.tree_map(lambda x: np.asarray(x[s.index]), st)
             blob = serialization.to_bytes({"actor": actor, "critic": critic, "head": head})
-            tmp = self.out / "params" / f"run{s.index}_{s.name}.msgpack.tmp"
-            tmp.write_bytes(blob)
-            os.replace(tmp, tmp.with_suffix(""))
+            write_bytes_atomic(self.folder.params(s.index, s.name), blob)
 
     def close(self) -> None:
         if self.ckpt is not None:
@@ -422,9 +385,7 @@ def _truncate_jsonl(path: Path, step: int) -> None:
     if not path.exists():
         return
     keep = [l for l in path.read_text().splitlines() if l.strip() and json.loads(l)["step"] <= step]
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("".join(l + "\n" for l in keep))
-    os.replace(tmp, path)
+    write_text_atomic(path, "".join(l + "\n" for l in keep))
 
 
 def _resume_config(argv: list[str]) -> tuple[Config, Path]:
@@ -441,9 +402,9 @@ def _resume_config(argv: list[str]) -> tuple[Config, Path]:
     if bad:
         raise ConfigError(f"resume= takes the run's saved config; only {sorted(allowed)} may be given with it, got {bad}")
     p = Path(folder or "")
-    if not folder or not (p / "config.json").is_file():
+    if not folder or not RunFolder(p).is_run_folder():
         raise ConfigError(f"resume={folder!r}: not a run folder (no config.json in it)")
-    d = json.loads((p / "config.json").read_text())
+    d = RunFolder(p).read_config()
     for k in placement:  # sharding: the saved placement is process 0's; a resume gives its own
         d[k] = "all" if k == "devices" else None
     for a in rest:
@@ -475,6 +436,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from expectjax import sharding
 
         sharding.initialize_distributed(c.coordinator, c.num_processes, c.process_id)
+        sharding.check_device_count(c)  # devices=N within this process's devices (starts the backend)
         import jax
 
         is_main = jax.process_index() == 0
@@ -491,7 +453,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # --- end sharding
     try:
         session = Session(c, out)
-    except ConfigError as e:  # MemoryPlanError, or devices= beyond this process's devices
+    except ConfigError as e:  # MemoryPlanError, or a mesh that does not fit
         if created:
             shutil.rmtree(out, ignore_errors=True)
         print(f"expectjax.run: error: {e}", file=sys.stderr)
@@ -504,8 +466,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         step = session.restore()
         print(f"expectjax: resuming {out} from step {step}", file=sys.stderr)
     elif is_main:
-        write_json_atomic(out / "config.json", dataclasses.asdict(c))
-        write_json_atomic(out / "runs.json", [dataclasses.asdict(s) | {"name": s.name} for s in session.specs])
+        write_json_atomic(session.folder.config, dataclasses.asdict(c))
+        write_json_atomic(session.folder.runs, [dataclasses.asdict(s) | {"name": s.name} for s in session.specs])
     print(f"expectjax: {len(session.specs)} run(s) of {c.algo} on {c.env}{' with DR' if c.dr else ''} -> {out}", file=sys.stderr)
     try:
         summary = session.train(progress=c.progress)
@@ -517,13 +479,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     session.close()
     if not is_main:  # sharding: process 0 writes the summary and evaluates
         return 0
-    write_json_atomic(out / "summary.json", summary)
+    write_json_atomic(session.folder.summary, summary)
     if c.eval:
         from expectjax.evaluate import evaluate_run_folder
 
         evaluate_run_folder(out, grid=c.eval_grid, episodes=c.eval_episodes, progress=c.progress,
                             mesh=sharding.make_mesh(c.devices, local=True))
-        summary["eval"] = str(out / "eval.json")
+        summary["eval"] = str(session.folder.eval_json)
     print(json.dumps({k: v for k, v in summary.items() if k != "memory_plan"}, indent=2))
     return 0
 

@@ -36,9 +36,12 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from expectjax.errors import ConfigError
+
 __all__ = [
     "AXIS",
     "COLLECTIVES",
+    "check_device_count",
     "initialize_distributed",
     "is_distributed",
     "make_mesh",
@@ -62,8 +65,6 @@ COLLECTIVES = ("all-gather", "all-reduce", "collective-permute", "all-to-all", "
 
 
 def _mesh_error(msg: str) -> Exception:
-    from expectjax.config import ConfigError
-
     return ConfigError(msg)
 
 
@@ -140,6 +141,18 @@ def make_mesh(n_devices: Union[int, str] = "all", *, local: bool = False) -> Mes
         by_proc = {p: ds[:n] for p, ds in by_proc.items()}
     chosen = [d for p in sorted(by_proc) for d in by_proc[p]]
     return Mesh(np.array(chosen, dtype=object), (AXIS,))
+
+
+def check_device_count(c) -> None:
+    """devices=N of a config must not exceed this process's devices: raises ConfigError naming the
+    local device count. Starts JAX's backend, so it runs when the run starts (after
+    :func:`initialize_distributed`), not when a config is parsed; a multi-process config is checked
+    by the mesh itself once jax.distributed is up."""
+    d = str(c.devices).strip().lower()
+    if d == "all" or any(x is not None for x in (c.coordinator, c.num_processes, c.process_id)) \
+            or os.environ.get("JAX_COORDINATOR_ADDRESS"):
+        return
+    make_mesh(d)
 
 
 def pad_count(n_runs: int, n_dev: int) -> int:

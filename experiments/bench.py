@@ -40,7 +40,7 @@ def _train_programs(env_name: str, runs: int, num_envs: int, iters: int, hidden,
     import jax.numpy as jnp
 
     from expectjax import config as config_lib
-    from expectjax.run import make_env
+    from expectjax.envs.registry import make_env
     from expectjax.train import make_train
 
     c = config_lib.make(
@@ -101,7 +101,7 @@ def bench_eval(env_name: str, points: int, episodes: int, hidden, chunk: int | N
 
     from expectjax import config as config_lib
     from expectjax import evaluate
-    from expectjax.run import make_env
+    from expectjax.envs.registry import make_env
     from expectjax.train import make_train
 
     c = config_lib.make(env=env_name, algo="expectrl", hidden=hidden, progress=False)
@@ -213,10 +213,9 @@ def main(argv=None) -> int:
     }
 
     def save():
-        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(a.out).with_suffix(".tmp")
-        tmp.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
-        os.replace(tmp, a.out)
+        from expectjax.io import write_json_atomic
+
+        write_json_atomic(a.out, {"meta": meta, "rows": rows})
 
     if a.precompile and configs:
         pre, wall = precompile.run_workers(__file__, argv, len(configs), a.precompile)

@@ -33,46 +33,38 @@ if str(REPO_ROOT) not in sys.path:
     sys.path.insert(0, str(REPO_ROOT))
 
 from expectjax import plots  # noqa: E402
+from expectjax.envs.registry import TOY_ENV  # noqa: E402,F401
+from expectjax.errors import ConfigError  # noqa: E402
+from expectjax.io import write_json_atomic, write_text_atomic  # noqa: E402,F401
+from expectjax.layout import RunFolder  # noqa: E402
 from experiments import paper_numbers as paper  # noqa: E402
 
-TOY_ENV = "pointmass"
 METRICS = ("nominal", "average", "worst")
 
 
-class ArgError(ValueError):
-    pass
+class ArgError(ConfigError):
+    """A bad argument of a table script (exit 2, one line)."""
 
 
 # ----------------------------------------------------------------------------- arguments
 def parse_args(argv: Sequence[str], schema) -> tuple[Any, list[str]]:
-    """``key=value`` arguments over the dataclass ``schema`` (OmegaConf dotlist, like
-    expectjax/config.py), plus ``run.KEY=VALUE`` pass-through overrides for the trainer
-    (e.g. ``run.learning_starts=1000 run.hidden=64,64``). Lists may be written ``a,b``."""
-    from omegaconf import OmegaConf
-    from omegaconf.errors import OmegaConfBaseException
+    """``key=value`` arguments over the dataclass ``schema`` (the package's one parser,
+    :func:`expectjax.config.parse_dotlist`), plus ``run.KEY=VALUE`` pass-through overrides for the
+    trainer (e.g. ``run.learning_starts=1000 run.hidden=64,64``). Lists may be written ``a,b``."""
+    from expectjax.config import parse_dotlist
 
-    fields = {f.name: f for f in dataclasses.fields(schema)}
+    example = "seeds=3 envs=hopper1,walker1"
     own, extra = [], []
     for a in (x for x in argv if x.strip()):
-        if "=" not in a or a.startswith("="):
-            raise ArgError(f"malformed argument {a!r}: write key=value (e.g. seeds=3 envs=hopper1,walker1)")
-        k, v = a.split("=", 1)
-        if k.startswith("run."):
+        k, sep, v = a.partition("=")
+        if sep and k.startswith("run."):
             if k[4:] in ("env", "algo", "alpha", "seeds", "steps", "dr", "out"):
                 raise ArgError(f"{k} is set by the script; use the script's own keys (envs=, seeds=, steps=, alphas=, out=)")
             extra.append(f"{k[4:]}={v}")
             continue
-        if k not in fields:
-            raise ArgError(f"unknown key {k!r}; accepted: {', '.join(fields)} and run.KEY=VALUE for the trainer")
-        if "List" in str(fields[k].type) and v not in ("null", "") and not v.startswith("["):
-            v = f"[{v}]"
-        own.append(f"{k}={v}")
-    try:
-        cfg = OmegaConf.merge(OmegaConf.structured(schema), OmegaConf.from_dotlist(own))
-    except OmegaConfBaseException as e:
-        key = getattr(e, "full_key", None) or "?"
-        raise ArgError(f"bad value for {key!r}: {str(e).strip().splitlines()[0]}") from None
-    args = OmegaConf.to_object(cfg)
+        own.append(a)
+    args = parse_dotlist(own, schema, error=ArgError, example=example,
+                         accepted_note=" and run.KEY=VALUE for the trainer")
     if getattr(args, "seeds", 1) < 1:
         raise ArgError("seeds must be >= 1")
     if getattr(args, "grid", 2) < 2:
@@ -140,10 +132,10 @@ def train(folder: Path, env: str, m: Method, *, steps: int, seeds: int, alphas: 
         return folder
     env_vars = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO_ROOT), os.environ.get("PYTHONPATH", "")])}
     same = _same_settings(folder, env, m, steps, seeds, alphas)
-    if same and (folder / "summary.json").is_file():
+    if same and RunFolder(folder).summary.is_file():
         log(f"reusing {folder}")
         return folder
-    ckpts = folder / "checkpoints"
+    ckpts = RunFolder(folder).checkpoints
     if same and ckpts.is_dir() and any(ckpts.iterdir()):  # a killed run: continue it
         log(f"resuming {folder}")
         res = subprocess.run([sys.executable, "-m", "expectjax.run", f"resume={folder}",
@@ -165,9 +157,9 @@ def train(folder: Path, env: str, m: Method, *, steps: int, seeds: int, alphas: 
 
 
 def _same_settings(folder: Path, env: str, m: Method, steps: int, seeds: int, alphas) -> bool:
-    if not (folder / "config.json").is_file():
+    if not RunFolder(folder).is_run_folder():
         return False
-    c = json.loads((folder / "config.json").read_text())
+    c = RunFolder(folder).read_config()
     same = c.get("env") == env and c.get("algo") == m.algo and c.get("steps") == steps and c.get("seeds") == seeds \
         and bool(c.get("dr")) == m.dr
     if m.sweep:
@@ -180,8 +172,9 @@ def evaluate(folder: Path, *, grid: int, episodes: int, seed: int, episode_lengt
     """eval.json of ``folder``, computed unless present with the same evaluation settings."""
     from expectjax.evaluate import evaluate_run_folder
 
-    p = folder / "eval.json"
-    if p.is_file() and (folder / "summary.json").stat().st_mtime <= p.stat().st_mtime:
+    rf = RunFolder(folder)
+    p = rf.eval_json
+    if p.is_file() and rf.summary.stat().st_mtime <= p.stat().st_mtime:
         ev = json.loads(p.read_text())
         e = ev["eval"]
         if e["episodes"] == episodes and e["seed"] == seed and (ev["nominal_only"] or e["grid"] == grid) \
@@ -245,10 +238,8 @@ def point_curve(ev: dict, alpha: Optional[float] = None):
 
 
 def read_metrics(folder: Path) -> list[dict]:
-    p = folder / "metrics.jsonl"
-    if not p.is_file():
-        return []
-    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
+    rf = RunFolder(folder)
+    return rf.read_jsonl(rf.metrics)
 
 
 # -------------------------------------------------------------------------------- output
@@ -300,24 +291,6 @@ def budget_note(args, protocol_steps: str, steps_used: dict, nominal_only: bool 
     else:
         lines.append("Full protocol budget.")
     return "\n".join(lines)
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def write_json(path: Path, obj) -> None:
-    def default(x):
-        if isinstance(x, (np.floating, np.integer)):
-            return x.item()
-        if isinstance(x, np.ndarray):
-            return x.tolist()
-        raise TypeError(type(x))
-
-    write_text_atomic(path, json.dumps(obj, indent=2, default=default, allow_nan=True))
 
 
 def set_figures(env: str, evals: dict[str, tuple[dict, Optional[float]]], fig_dir: Path) -> list[Path]:
@@ -480,6 +453,6 @@ def run_table(*, name: str, title: str, args, extra: Sequence[str], methods: Seq
     result = {"table": name, "args": dataclasses.asdict(args), "run_overrides": list(extra), "steps": steps_used,
               "stats": stats, "paper": {e: paper_table.get(e) for e in args.envs},
               "figures": [str(p) for p in figures]}
-    write_json(out / f"{name}.json", result)
+    write_json_atomic(out / f"{name}.json", result)
     log(f"wrote {out / (name + '.md')}, {out / (name + '.json')} and {len(figures)} figure(s)")
     return result

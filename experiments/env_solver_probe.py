@@ -257,10 +257,9 @@ def main(argv=None):
                 result["deviation"] += deviation(name, sorted({proposed, xml}),
                                                  pgs_reference=True, **kw)
     def save():
-        os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
-        with open(a.out + ".tmp", "w") as f:
-            json.dump(result, f, indent=1)
-        os.replace(a.out + ".tmp", a.out)
+        from expectjax.io import write_text_atomic
+
+        write_text_atomic(a.out, json.dumps(result, indent=1))
 
     if not a.skip_timing:
         jobs = []  # (env, iterations, ls_iterations): the shipped defaults and the XML's settings

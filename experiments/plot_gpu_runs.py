@@ -15,13 +15,14 @@ Reads each run folder's metrics.jsonl / runs.json / config.json (the files
 from __future__ import annotations
 
 import csv
-import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from expectjax import plots  # noqa: E402
+from expectjax.io import write_text_atomic  # noqa: E402
+from expectjax.layout import RunFolder  # noqa: E402
 
 LABELS = {
     "learn_expectrl": "ExpectRL a=0.3, hopper (solver 4/8)",
@@ -35,17 +36,16 @@ LABELS = {
 
 
 def read_folder(p: Path):
-    rows = [json.loads(x) for x in (p / "metrics.jsonl").read_text().splitlines() if x.strip()]
-    return rows, json.loads((p / "runs.json").read_text()), json.loads((p / "config.json").read_text())
+    rf = RunFolder(p)
+    return rf.read_jsonl(rf.metrics), rf.read_runs(), rf.read_config()
 
 
 def read_evals(p: Path, steps: int) -> list:
     """evals.jsonl rows plus the final evaluation (eval.csv's mean_return) as rows at ``steps``."""
-    rows = []
-    if (p / "evals.jsonl").is_file():
-        rows = [json.loads(x) for x in (p / "evals.jsonl").read_text().splitlines() if x.strip()]
-    if (p / "eval.csv").is_file():
-        with open(p / "eval.csv") as f:
+    rf = RunFolder(p)
+    rows = rf.read_jsonl(rf.evals)
+    if rf.eval_csv.is_file():
+        with open(rf.eval_csv) as f:
             rows += [{"step": steps, "nominal": float(r["mean_return"])} for r in csv.DictReader(f) if r.get("mean_return")]
     return [r for r in rows if r.get("nominal") is not None]
 
@@ -53,7 +53,7 @@ def read_evals(p: Path, steps: int) -> list:
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     root = Path(argv[0] if argv else "experiments/results/h100_20261212_learning")
-    folders = sorted(p for p in root.iterdir() if (p / "metrics.jsonl").is_file())
+    folders = sorted(p for p in root.iterdir() if RunFolder(p).metrics.is_file())
     if not folders:
         print(f"no run folders (with metrics.jsonl) under {root}", file=sys.stderr)
         return 2
@@ -64,7 +64,7 @@ def main(argv=None) -> int:
         curves[label] = plots.curves_from_metrics(rows, group=lambda r: "all")["all"]
         last = reached[p.name] = max(r["step"] for r in rows)
         final = [r["return"] for r in rows if r["step"] == last and r["return"] is not None]
-        summary = json.loads((p / "summary.json").read_text()) if (p / "summary.json").is_file() else {}
+        summary = RunFolder(p).read_summary() if RunFolder(p).summary.is_file() else {}
         table.append((p.name, cfg["env"], cfg["algo"], cfg.get("dr"), len(runs), cfg["steps"], last,
                       ", ".join(f"{x:.0f}" for x in final), summary.get("wall_s", "cut"),
                       summary.get("env_steps_per_s_total", "-")))
@@ -88,7 +88,7 @@ def main(argv=None) -> int:
     head = "| folder | env | algo | dr | runs | steps asked | steps reached | return per run at the end | wall s | env steps/s total |"
     lines = [head, "|---" * (head.count("|") - 1) + "|"]
     lines += ["| " + " | ".join(str(x) for x in row) + " |" for row in table]
-    (root / "summary.md").write_text("\n".join(lines) + "\n")
+    write_text_atomic(root / "summary.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

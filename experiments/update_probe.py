@@ -33,7 +33,7 @@ def probe(env_name: str, runs: int, hidden, extra: dict, repeats: int) -> dict:
     import jax.numpy as jnp
 
     from expectjax import config as config_lib
-    from expectjax.run import make_env
+    from expectjax.envs.registry import make_env
     from expectjax.train import make_train
 
     c = config_lib.make(env=env_name, algo="expectrl", alpha=[0.3], seeds=runs, learning_starts=0,

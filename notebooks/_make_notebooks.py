@@ -58,6 +58,7 @@ from IPython.display import Image, display
 
 from expectjax import config as config_lib
 from expectjax import plots, run
+from expectjax.layout import RunFolder  # the run folder's file names
 
 print("expectjax from", Path(expectjax.__file__).parent, "| jax", jax.__version__, "| devices:", jax.devices())
 
@@ -81,7 +82,7 @@ def clear_run_folder(path):
     to; a rerun of this notebook starts clean instead: a previous *run folder* (one holding a
     config.json) at ``path`` is removed. Any other non-empty folder is left alone."""
     p = Path(path)
-    if (p / "config.json").is_file():
+    if RunFolder(p).is_run_folder():
         print(f"removing the previous run folder {p}")
         shutil.rmtree(p)
 
@@ -187,6 +188,7 @@ t0 = time.time()
 rc = run.main(argv)
 assert rc == 0, f"training failed with exit code {rc}: see the message above"
 out_dir = Path(out)
+folder = RunFolder(out_dir)
 print(f"trained in {time.time() - t0:.1f} s -> {out_dir.resolve()}")'''),
         ("md", """\
 ## Learning curves
@@ -197,7 +199,7 @@ return of the training episodes that ended in the chunk, with exploration noise)
 standard error over seeds per $\\alpha$. The $Q$ estimates show the pessimism directly: a lower
 $\\alpha$ bootstraps a lower expectile of the next-state value, hence a smaller $Q$."""),
         ("code", '''\
-rows = read_jsonl(out_dir / "metrics.jsonl")
+rows = read_jsonl(folder.metrics)
 show(plots.learning_curves(plots.curves_from_metrics(rows, key="return"),
                            title=f"ExpectRL on {env}: training return"),
      out_dir / "learning_curves.png")
@@ -212,8 +214,8 @@ finished an episode. For the protocol's score (30 deterministic episodes at the 
 physics, Table 1) run `python -m expectjax.evaluate run=<out> nominal_only=true` or see the
 robustness notebook."""),
         ("code", '''\
-summary = json.loads((out_dir / "summary.json").read_text())
-runs = json.loads((out_dir / "runs.json").read_text())
+summary = json.loads(folder.summary.read_text())
+runs = json.loads(folder.runs.read_text())
 print(f"wall {summary['wall_s']} s, {summary['env_steps_per_s_total']:,.0f} env steps/s over all runs")
 for a in alphas:
     finals = [summary["final_return"][r["name"]] for r in runs if r["alpha"] == a]
@@ -288,8 +290,8 @@ Nominal training: every episode uses the set's reference $\\omega$ unless `dr=Tr
         ("code", '''\
 if reuse:
     out_dir = Path(reuse)
-    assert (out_dir / "config.json").is_file(), f"reuse={reuse!r} is not a run folder (no config.json)"
-    print(f"reusing {out_dir}: {json.loads((out_dir / 'config.json').read_text())['env']}")
+    assert RunFolder(out_dir).is_run_folder(), f"reuse={reuse!r} is not a run folder (no config.json)"
+    print(f"reusing {out_dir}: {json.loads(RunFolder(out_dir).config.read_text())['env']}")
 else:
     argv = overrides(env=env, algo=algo, alpha=alpha if algo == "expectrl" else None, dr=dr, seeds=seeds,
                      steps=steps, num_envs=num_envs, learning_starts=learning_starts, chunk_steps=chunk_steps,
@@ -319,7 +321,7 @@ t0 = time.time()
 result = evaluate_run_folder(out_dir, grid=grid, episodes=episodes,
                              episode_length=episode_length, progress=progress)
 print(f"{result['eval']['points']} grid points x {episodes} episodes x {len(result['runs'])} run(s) "
-      f"in {time.time() - t0:.1f} s -> {out_dir / 'eval.json'}")''', ["evaluate"]),
+      f"in {time.time() - t0:.1f} s -> {RunFolder(out_dir).eval_json}")''', ["evaluate"]),
         ("md", """\
 ## Worst case and average
 
@@ -329,7 +331,7 @@ standard error over runs. For reference, the paper's Table 2 reports for ExpectR
 (nominal training, 4M steps, 10 seeds) an average of $2.06 \\times 10^3$ and a worst case of
 $0.32 \\times 10^3$; a 300k-step run is far from that."""),
         ("code", '''\
-result = json.loads((out_dir / "eval.json").read_text())  # what evaluate_run_folder wrote
+result = json.loads(RunFolder(out_dir).eval_json.read_text())  # what evaluate_run_folder wrote
 uset = result["set"]
 names, D = uset["names"], len(uset["names"])
 points = np.asarray(result["points"], float).reshape(-1, D)
@@ -443,8 +445,9 @@ One panel per run: $p(d)$ of every arm at the end of each chunk; the dotted line
 `learning_starts`. With raw returns in the hundreds or thousands, $\\eta f / p$ is large and the
 distribution can concentrate within a few episodes: this is the rule as the paper states it."""),
         ("code", '''\
-rows = read_jsonl(out_dir / "metrics.jsonl")
-runs = json.loads((out_dir / "runs.json").read_text())
+folder = RunFolder(out_dir)
+rows = read_jsonl(folder.metrics)
+runs = json.loads(folder.runs.read_text())
 show(plots.arm_probabilities(rows, runs, arms, learning_starts=learning_starts,
                              title=f"AutoExpectRL on {env}: bandit over expectiles (eta={eta:g})"),
      out_dir / "arm_probs.png")
@@ -465,7 +468,7 @@ final = {r["index"]: max((row for row in rows if row["run"] == r["index"]), key=
 best = []
 for r in runs:
     p = np.asarray(final[r["index"]]["arm_probs"])
-    blob = (out_dir / "params" / f"run{r['index']}_{r['name']}.msgpack").read_bytes()
+    blob = folder.params(r["index"], r["name"]).read_bytes()
     head = int(np.asarray(serialization.msgpack_restore(blob)["head"]))
     best.append(arms[head])
     print(f"{r['name']:8s} final p = [{', '.join(f'{x:.3f}' for x in p)}]  -> best arm alpha={arms[head]:g} "

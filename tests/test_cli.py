@@ -26,6 +26,7 @@ TINY = ["env=pointmass", "steps=2000", "learning_starts=500", "hidden=16,16", "n
         (["env=hopper", "dr=true"], "robust set"),
         (["preset=huge"], "accepted: paper, smoke"),
         (["train_freq=100", "num_envs=3"], "multiple of num_envs"),
+        (["devices=64"], "local device"),  # checked when the run starts, before any file
     ],
 )
 def test_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, args, needle):

@@ -295,10 +295,14 @@ def test_two_processes_match_one_process(tmp_path, four_dev):
 def test_devices_and_process_keys_are_validated():
     assert config_lib.parse(["env=pointmass"]).devices == "all"
     assert config_lib.parse(["env=pointmass", "devices=1"]).devices == "1"
-    for bad, msg in [("devices=0", "positive integer"), ("devices=two", "positive integer"),
-                     ("devices=64", "local device")]:
+    for bad, msg in [("devices=0", "positive integer"), ("devices=two", "positive integer")]:
         with pytest.raises(config_lib.ConfigError, match=msg):
             config_lib.parse(["env=pointmass", bad])
+    # the device count is checked when the run starts (parsing starts no JAX backend)
+    from expectjax import sharding
+
+    with pytest.raises(config_lib.ConfigError, match="local device"):
+        sharding.check_device_count(config_lib.parse(["env=pointmass", "devices=64"]))
     with pytest.raises(config_lib.ConfigError, match="coordinator must be HOST:PORT"):
         config_lib.parse(["env=pointmass", "num_processes=2", "process_id=0", "out=x"])
     with pytest.raises(config_lib.ConfigError, match="process_id must lie"):

@@ -6,27 +6,38 @@
 >>> state = env.step(state, action)           # no auto-reset
 >>> env.uset.grid(10)                         # (1000, 3) evaluation grid
 
-See docs/envs.md for the definitions, the set table with its quirks and the solver choice.
+The names, the sets and the registry import without MJX; the env classes (and MJX with them)
+load on first use (``envs.Hopper``, ``envs.make``). See docs/envs.md for the definitions, the
+set table with its quirks and the solver choice.
 """
 
-from expectjax.envs.locomotion import (Ant, HalfCheetah, Hopper, HumanoidStandup,
-                                       LocomotionEnv, Walker2d)
-from expectjax.envs.registry import ENV_NAMES, SET_NAMES, SOLVER_DEFAULTS, make
-from expectjax.envs.robust import Param, UncertaintySet, UnknownNameError, uncertainty_set
+from expectjax.envs.registry import ENV_NAMES, NAMES, SET_NAMES, SOLVER_DEFAULTS, TOY_ENV, make, make_env
+from expectjax.envs.robust import Param, UncertaintySet, UncertaintySetLike, UnknownNameError, uncertainty_set
+
+_LAZY = ("LocomotionEnv", "Ant", "HalfCheetah", "Hopper", "Walker2d", "HumanoidStandup")
 
 __all__ = [
     "ENV_NAMES",
     "SET_NAMES",
+    "NAMES",
+    "TOY_ENV",
     "SOLVER_DEFAULTS",
     "make",
+    "make_env",
     "uncertainty_set",
     "UncertaintySet",
+    "UncertaintySetLike",
     "Param",
     "UnknownNameError",
-    "LocomotionEnv",
-    "Ant",
-    "HalfCheetah",
-    "Hopper",
-    "Walker2d",
-    "HumanoidStandup",
+    *_LAZY,
 ]
+
+
+def __getattr__(name):  # PEP 562: the MJX modules load on first use
+    import importlib
+
+    if name in _LAZY:
+        return getattr(importlib.import_module("expectjax.envs.locomotion"), name)
+    if name in ("locomotion", "mjx_compat"):
+        return importlib.import_module(f"expectjax.envs.{name}")
+    raise AttributeError(f"module 'expectjax.envs' has no attribute {name!r}")

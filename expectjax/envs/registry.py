@@ -1,13 +1,21 @@
-"""``make(name)``: env names, set names and the per-env solver defaults."""
+"""The env registry: every env name, what builds it, and the per-env solver defaults.
+
+``make(name)`` builds any registered env: the five base envs (empty set, D = 0), the 15 set
+names, and the toy ``pointmass`` (:class:`expectjax.toy.PointMass`). :func:`make_env` builds a
+config's env. The names are known without importing MJX (the physics modules are imported
+when an env is built), so parsing and validating a config stays cheap.
+"""
 
 from __future__ import annotations
 
-from expectjax.envs.locomotion import ENV_CLASSES, LocomotionEnv
-from expectjax.envs.robust import BASE_ENV_NAMES, SET_NAMES, uncertainty_set
+from typing import Any, Callable
 
-__all__ = ["ENV_NAMES", "SET_NAMES", "SOLVER_DEFAULTS", "make"]
+from expectjax.envs.robust import BASE_ENV_NAMES, SET_NAMES, UnknownNameError, uncertainty_set
+
+__all__ = ["ENV_NAMES", "SET_NAMES", "TOY_ENV", "NAMES", "REGISTRY", "SOLVER_DEFAULTS", "make", "make_env"]
 
 ENV_NAMES: tuple[str, ...] = BASE_ENV_NAMES
+TOY_ENV = "pointmass"  # a seconds-to-compile env for tests and demos (expectjax.toy)
 
 # Constraint-solver settings per env (Newton). The XMLs ask for 100 iterations (PGS 50 for
 # HumanoidStandup) and 50 line-search iterations; under vmap MJX pays for the worst slot of
@@ -28,23 +36,56 @@ SOLVER_DEFAULTS: dict[str, dict[str, int]] = {
 _OVERRIDES = ("solver_iterations", "ls_iterations", "solver", "episode_length")
 
 
-def make(name: str, **overrides) -> LocomotionEnv:
-    """The env ``name``: a base env (empty set, D = 0) or one of the 15 set names.
-
-    Overrides: ``solver_iterations``, ``ls_iterations`` (written into the MuJoCo model's
-    options before conversion; ``None`` keeps the XML's), ``solver`` (``"newton"`` or
-    ``"cg"``) and ``episode_length`` (default 1000).
-    """
-    uset = uncertainty_set(name)  # raises UnknownNameError listing the valid names
+def _check_overrides(overrides: dict) -> None:
     unknown = set(overrides) - set(_OVERRIDES)
     if unknown:
         raise TypeError(f"unknown overrides {sorted(unknown)}; valid: {list(_OVERRIDES)}")
+
+
+def _make_locomotion(name: str, **overrides):
+    """A MuJoCo env (Gymnasium v4 parity) with the uncertainty set ``name``."""
+    from expectjax.envs.locomotion import ENV_CLASSES
+
+    assert set(ENV_CLASSES) == set(ENV_NAMES) == set(SOLVER_DEFAULTS)
+    uset = uncertainty_set(name)
+    _check_overrides(overrides)
     kwargs = {**SOLVER_DEFAULTS[uset.env], **overrides}
     return ENV_CLASSES[uset.env](uset, **kwargs)
 
 
-def _check_registry():
-    assert set(ENV_CLASSES) == set(ENV_NAMES) == set(SOLVER_DEFAULTS)
+def _make_toy(name: str, **overrides):
+    """The point mass; it has no constraint solver, so the solver overrides do not apply to it."""
+    from expectjax.toy import PointMass
+
+    _check_overrides(overrides)
+    return PointMass(**{k: v for k, v in overrides.items() if k == "episode_length"})
 
 
-_check_registry()
+REGISTRY: dict[str, Callable[..., Any]] = {
+    **{n: _make_locomotion for n in ENV_NAMES + SET_NAMES},
+    TOY_ENV: _make_toy,
+}
+NAMES: tuple[str, ...] = tuple(REGISTRY)  # every name make() accepts
+
+
+def make(name: str, **overrides):
+    """The env ``name``: a base env (empty set, D = 0), one of the 15 set names, or the toy.
+
+    Overrides: ``solver_iterations``, ``ls_iterations`` (written into the MuJoCo model's
+    options before conversion; ``None`` keeps the XML's), ``solver`` (``"newton"`` or
+    ``"cg"``) and ``episode_length`` (default 1000; the toy's 50).
+    """
+    if name not in REGISTRY:
+        uncertainty_set(name)  # raises UnknownNameError listing the valid names
+        raise UnknownNameError(f"unknown env {name!r}; valid names: {', '.join(NAMES)}")
+    return REGISTRY[name](name, **overrides)
+
+
+def make_env(c):
+    """The env of a config (:class:`expectjax.config.Config`: its ``env`` and solver keys)."""
+    overrides = {}
+    if c.solver_iterations is not None:
+        overrides["solver_iterations"] = c.solver_iterations
+    if c.ls_iterations is not None:
+        overrides["ls_iterations"] = c.ls_iterations
+    return make(c.env, **overrides)

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
@@ -38,6 +38,7 @@ import numpy as np
 __all__ = [
     "Param",
     "UncertaintySet",
+    "UncertaintySetLike",
     "UnknownNameError",
     "SETS",
     "SET_NAMES",
@@ -47,6 +48,30 @@ __all__ = [
 BODY_MASS = "body_mass"
 GEOM_FRICTION = "geom_friction"
 ALL_GEOMS = "all"
+
+
+@runtime_checkable
+class UncertaintySetLike(Protocol):
+    """What training and evaluation use of an env's uncertainty set (``env.uset``).
+
+    Met by :class:`UncertaintySet` (the benchmark's sets) and by the toy env's
+    :class:`expectjax.toy.ToySet`. ``D`` is the number of parameters (0: no set).
+    """
+
+    name: str  # the set's name ("hopper3"; a base env's empty set: the env name)
+    names: tuple[str, ...]  # one name per coordinate, D of them
+    low: np.ndarray  # (D,) float32 lower corner of the box
+    high: np.ndarray  # (D,) float32 upper corner
+    reference: np.ndarray  # (D,) float32 nominal omega
+
+    def grid(self, points_per_dim: int = 10) -> jax.Array:
+        """The evaluation grid, float32 ``(points_per_dim**D, D)``."""
+
+    def sample(self, key: jax.Array, n: int) -> jax.Array:
+        """``n`` points drawn uniformly from the box, float32 ``(n, D)``."""
+
+    def apply(self, sys: Any, omega: jax.Array) -> Any:
+        """``sys`` with omega's values written in (pure)."""
 
 
 class UnknownNameError(ValueError):

@@ -1,0 +1,143 @@
+"""The package's import graph has no cycle, lazy imports (inside functions) included.
+
+Every ``import`` / ``from ... import`` statement of every module under expectjax/ is read with
+the ``ast`` module (wherever it sits: module level, functions, ``if TYPE_CHECKING`` blocks),
+relative imports resolved, and ``from PKG import NAME`` counted as an import of the submodule
+``PKG.NAME`` when that is a module, else of ``PKG``. A package's ``__init__`` importing its own
+submodules is an edge like any other; the implicit import of a parent package by its submodule
+is not (Python runs the parent first, and that is no cycle between the two modules' code).
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = "expectjax"
+
+
+def module_files(root: Path = ROOT, pkg: str = PKG) -> dict[str, Path]:
+    """Dotted module name -> file, for every .py under the package."""
+    out = {}
+    for p in sorted((root / pkg).rglob("*.py")):
+        parts = list(p.relative_to(root).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts)] = p
+    return out
+
+
+def imports_of(name: str, path: Path, modules: set[str]) -> set[str]:
+    """The package modules that ``name`` (at ``path``) imports, anywhere in its code."""
+    is_pkg = path.name == "__init__.py"
+    package = name if is_pkg else name.rpartition(".")[0]
+    found = set()
+
+    def add(target: str) -> None:
+        while target and target not in modules:  # a name inside a module: the module itself
+            target = target.rpartition(".")[0]
+        if target and target != name:
+            found.add(target)
+
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name == PKG or a.name.startswith(PKG + "."):
+                    add(a.name)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[: len(base) - (node.level - 1)]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            if not (mod == PKG or mod.startswith(PKG + ".")):
+                continue
+            for a in node.names:
+                sub = f"{mod}.{a.name}"
+                add(sub if sub in modules else mod)
+    return found
+
+
+def import_graph(root: Path = ROOT, pkg: str = PKG) -> dict[str, set[str]]:
+    files = module_files(root, pkg)
+    return {name: imports_of(name, p, set(files)) for name, p in files.items()}
+
+
+def find_cycle(graph: dict[str, set[str]]):
+    """One cycle as a list of modules (first == last), or None."""
+    state: dict[str, int] = {}  # 1: on the DFS stack, 2: done
+    stack: list[str] = []
+
+    def visit(u):
+        state[u] = 1
+        stack.append(u)
+        for v in sorted(graph.get(u, ())):
+            if state.get(v) == 1:
+                return stack[stack.index(v):] + [v]
+            if v not in state:
+                c = visit(v)
+                if c:
+                    return c
+        stack.pop()
+        state[u] = 2
+        return None
+
+    for u in sorted(graph):
+        if u not in state:
+            c = visit(u)
+            if c:
+                return c
+    return None
+
+
+def test_graph_sees_lazy_relative_and_from_imports(tmp_path):
+    """The walker itself: a cycle closed only by a lazy relative import inside a function is
+    found, and so is one through ``from pkg import submodule``."""
+    pkg = tmp_path / PKG
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from expectjax import b\n")
+    (pkg / "b.py").write_text("def f():\n    from .sub import c\n    return c\n")
+    (pkg / "sub" / "__init__.py").write_text("")
+    (pkg / "sub" / "c.py").write_text("import numpy\n\ndef g():\n    from ..a import thing\n")
+    g = import_graph(tmp_path)
+    assert g["expectjax.a"] == {"expectjax.b"}
+    assert g["expectjax.b"] == {"expectjax.sub.c"}
+    assert g["expectjax.sub.c"] == {"expectjax.a"}
+    assert find_cycle(g) == ["expectjax.a", "expectjax.b", "expectjax.sub.c", "expectjax.a"]
+    (pkg / "sub" / "c.py").write_text("import numpy\n")
+    assert find_cycle(import_graph(tmp_path)) is None
+
+
+def test_no_import_cycle_in_the_package():
+    g = import_graph()
+    assert "expectjax.run" in g and "expectjax.config" in g  # the walk found the package
+    cycle = find_cycle(g)
+    if cycle:
+        pytest.fail("import cycle: " + " -> ".join(cycle))
+
+
+def test_parsing_a_config_starts_no_backend_and_imports_no_mjx():
+    """Parsing and validating a config (any env name) stays pure: no JAX backend, no MuJoCo."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from expectjax import config\n"
+        "c = config.parse(['env=hopper3', 'alpha=0.2,0.3', 'devices=64', 'dr=true'])\n"
+        "assert c.devices == '64' and c.alpha == [0.2, 0.3]\n"
+        "from jax._src import xla_bridge\n"
+        "heavy = sorted(m for m in sys.modules if m.split('.')[0] in ('mujoco', 'brax', 'flax', 'optax'))\n"
+        "print(xla_bridge.backends_are_initialized(), heavy)\n"
+    )
+    from cli_helpers import cli_env
+
+    res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=cli_env(), capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.strip() == "False []", res.stdout
