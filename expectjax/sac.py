@@ -1,0 +1,254 @@
+"""Soft Actor-Critic (SAC) and its one-critic variants as pure functions: sac, sac_single, expectsac.
+
+The network, the squashed Gaussian, the losses and one gradient step, with Stable-Baselines3's
+SAC semantics (``stable_baselines3/sac/sac.py``, ``common/distributions.py``):
+
+* actor: an MLP body, a mean head and a log-std head clipped to [LOG_STD_MIN, LOG_STD_MAX] =
+  [-20, 2]; the action is ``tanh(u)``, ``u ~ N(mean, std)``; the deterministic action (evaluation)
+  is ``tanh(mean)``;
+* log-probability with the change of variables ``log pi(a) = log N(u) - sum log(1 - tanh(u)^2)``,
+  the Jacobian term in the overflow-free form ``2 (log 2 - u - softplus(-2u))`` (Brax's and
+  distrax's) instead of SB3's ``log(1 - a^2 + 1e-6)``: equal to float precision away from
+  saturation, and finite where |u| is large;
+* one gradient step, in SB3's order: (1) sample ``a~pi(.|s)`` with the current actor; the
+  temperature used everywhere in the step is ``exp(log_temp)`` *before* its own update; step the
+  log-temperature on ``-mean(log_temp * (log pi(a|s) + target_entropy))``; (2) the soft target
+  ``y = r + gamma (1 - term) (min_k Q'_k(s', a') - temp log pi(a'|s'))``, ``a' ~ pi(.|s')`` from the
+  same (not yet updated) actor, time-outs bootstrapping (``term`` is 1 at true terminations only);
+  step the critics; (3) the actor loss ``mean(temp log pi(a|s) - min_k Q_k(s, a))`` with the
+  *updated* critics and the step's own sample; step the actor; (4) polyak the target critics
+  with tau (SB3's ``target_update_interval = 1``). There is no target actor.
+* critic loss: SB3's ``0.5 * sum_k mse(Q_k, y)`` for ``kind="l2"`` (sac: two critics;
+  sac_single: one), the mean expectile loss ``|alpha - 1{u<0}| u^2``, ``u = y - Q``, for
+  ``kind="expectile"`` (expectsac; :func:`expectjax.losses.expectile_loss`, the sign convention
+  of the TD3 family). At alpha = 0.5 the expectile loss is ``0.5 u^2``: expectsac(0.5) and
+  sac_single minimise the same function, so the constant factor between them is 1 (unlike the
+  TD3 family, whose L2 loss is the full mse).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable, NamedTuple, Sequence
+
+import chex
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from expectjax import losses, networks
+
+__all__ = [
+    "LOG_STD_MIN", "LOG_STD_MAX", "GaussianActor", "tanh_log_det_jacobian", "gaussian_log_prob",
+    "sample_tanh_gaussian", "squashed_log_prob", "soft_td_target", "critic_loss", "actor_loss",
+    "temperature_loss", "Learner", "SACUpdate", "make_update",
+]
+
+LOG_STD_MIN = -20.0  # SB3's sac/policies.py: CAP the standard deviation of the actor
+LOG_STD_MAX = 2.0
+
+
+class GaussianActor(nn.Module):
+    """obs (..., obs_dim) -> (mean, log_std), each (..., act_dim), log_std clipped to [-20, 2]."""
+
+    hidden: Sequence[int]
+    act_dim: int
+
+    @nn.compact
+    def __call__(self, obs):
+        h = networks._Body(self.hidden)(obs)
+        mean = nn.Dense(self.act_dim)(h)
+        log_std = jnp.clip(nn.Dense(self.act_dim)(h), LOG_STD_MIN, LOG_STD_MAX)
+        return mean, log_std
+
+
+# ------------------------------------------------------------------------------ the distribution
+def tanh_log_det_jacobian(u: chex.Array) -> chex.Array:
+    """``log(1 - tanh(u)^2)`` elementwise, as ``2 (log 2 - u - softplus(-2u))`` (exact, finite for
+    every finite u: ``1 - tanh(u)^2 = 4 e^{-2u} / (1 + e^{-2u})^2``)."""
+    return 2.0 * (math.log(2.0) - u - jax.nn.softplus(-2.0 * u))
+
+
+def gaussian_log_prob(u: chex.Array, mean: chex.Array, log_std: chex.Array) -> chex.Array:
+    """Log-density of the diagonal Gaussian, summed over the last (action) axis."""
+    z = (u - mean) * jnp.exp(-log_std)
+    return jnp.sum(-0.5 * jnp.square(z) - log_std - 0.5 * math.log(2.0 * math.pi), axis=-1)
+
+
+def squashed_log_prob(u: chex.Array, mean: chex.Array, log_std: chex.Array) -> chex.Array:
+    """``log pi(tanh(u))`` of the tanh-squashed Gaussian at pre-squash sample ``u``."""
+    return gaussian_log_prob(u, mean, log_std) - jnp.sum(tanh_log_det_jacobian(u), axis=-1)
+
+
+def sample_tanh_gaussian(key, mean: chex.Array, log_std: chex.Array):
+    """A reparameterised sample ``a = tanh(mean + std * eps)`` in (-1, 1) and its log-probability."""
+    u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
+    return jnp.tanh(u), squashed_log_prob(u, mean, log_std)
+
+
+# ------------------------------------------------------------------------------ losses
+def soft_td_target(r_t, terminated_t, q_t, logp_t, temp, gamma):
+    """``r + gamma (1 - terminated) (q_t - temp * logp_t)``: q_t is the min over the target critics
+    at (s', a' ~ pi(.|s')), logp_t = log pi(a'|s'); time-outs are not terminations and bootstrap."""
+    return losses.td_target(r_t, terminated_t, q_t - temp * logp_t, gamma)
+
+
+def critic_loss(q_tm1: chex.Array, y: chex.Array, kind: str, alpha: chex.Numeric = 0.5) -> chex.Array:
+    """One critic's loss over the batch: SB3's ``0.5 * mse`` (``l2``) or the mean expectile loss at
+    alpha (``expectile``, u = y - Q as in :func:`expectjax.losses.critic_loss`). The target is
+    not differentiated. At alpha = 0.5 both are ``mean(0.5 u^2)``."""
+    if kind == "l2":
+        return 0.5 * losses.critic_loss(q_tm1, y, "l2")
+    if kind == "expectile":
+        return losses.critic_loss(q_tm1, y, "expectile", alpha)
+    raise ValueError(f"unknown critic loss kind {kind!r}; accepted: l2, expectile")
+
+
+def actor_loss(logp: chex.Array, q_min: chex.Array, temp: chex.Numeric) -> chex.Array:
+    """``mean(temp * log pi(a|s) - min_k Q_k(s, a))`` with a ~ pi(.|s) reparameterised (SB3)."""
+    return jnp.mean(temp * logp - q_min)
+
+
+def temperature_loss(log_temp: chex.Numeric, logp: chex.Array, target_entropy: chex.Numeric) -> chex.Array:
+    """SB3's ``-mean(log_temp * (logp + target_entropy))``, logp not differentiated. Its gradient in
+    log_temp is ``-(mean logp + target_entropy) = entropy - target_entropy`` (entropy estimated by
+    ``-mean logp``): gradient descent raises the temperature while the entropy is below its target
+    and lowers it while above."""
+    return -jnp.mean(log_temp * jax.lax.stop_gradient(logp + target_entropy))
+
+
+# ------------------------------------------------------------------------------ one gradient step
+@struct.dataclass
+class Learner:
+    """The learning state of one SAC run (no target actor: SAC has none)."""
+
+    actor: Any
+    critic: Any  # n_critics parameter sets stacked on axis 0
+    critic_targ: Any
+    log_temp: jax.Array  # () log of the entropy temperature (SB3's log_ent_coef)
+    actor_opt: Any
+    critic_opt: Any
+    temp_opt: Any
+    alpha: jax.Array  # () expectile level (expectsac; 0.5 and unused for the L2 critics)
+    n_updates: jax.Array  # () gradient steps taken
+
+
+class StepMetrics(NamedTuple):
+    critic_loss: jax.Array
+    actor_loss: jax.Array
+    temp_loss: jax.Array
+    q: jax.Array  # mean Q(s, a) of the batch over the critics, before the step
+    temperature: jax.Array  # the temperature the step used (before its own update)
+    entropy: jax.Array  # -mean log pi(a|s) of the step's sample
+
+
+@dataclasses.dataclass(frozen=True)
+class SACUpdate:
+    """The pure SAC pieces for one env's shapes (see :func:`make_update`)."""
+
+    actor: GaussianActor
+    critic: networks.Critic
+    n_critics: int
+    kind: str
+    target_entropy: float
+    init: Callable  # (key, obs_dim, alpha) -> Learner
+    step: Callable  # (Learner, batch, key) -> (Learner, StepMetrics): one gradient step
+    act: Callable  # (actor_params, obs) -> tanh(mean): the deterministic action
+    sample: Callable  # (actor_params, obs, key) -> (action, log_prob)
+
+
+def make_update(
+    *,
+    hidden: Sequence[int],
+    act_dim: int,
+    n_critics: int,
+    kind: str,
+    actor_lr: float,
+    critic_lr: float,
+    temp_lr: float,
+    gamma: float,
+    tau: float,
+    ent_coef_init: float = 1.0,
+    target_entropy: float | None = None,
+    fused_adam: bool = False,
+) -> SACUpdate:
+    """The SAC learner of one env: ``kind`` ``"l2"`` (sac with ``n_critics=2``, sac_single with 1)
+    or ``"expectile"`` (expectsac, ``n_critics=1``). ``target_entropy`` None is SB3's ``-act_dim``."""
+    if kind not in ("l2", "expectile"):
+        raise ValueError(f"unknown critic loss kind {kind!r}; accepted: l2, expectile")
+    actor = GaussianActor(tuple(hidden), act_dim)
+    critic = networks.Critic(tuple(hidden), 1)
+    target_entropy = float(-act_dim if target_entropy is None else target_entropy)
+    actor_tx, critic_tx, temp_tx = optax.adam(actor_lr), optax.adam(critic_lr), optax.adam(temp_lr)
+    if fused_adam:
+        actor_tx, critic_tx = optax.flatten(actor_tx), optax.flatten(critic_tx)
+
+    def sample(actor_params, obs, key):
+        mean, log_std = actor.apply(actor_params, obs)
+        return sample_tanh_gaussian(key, mean, log_std)
+
+    def act(actor_params, obs):
+        return jnp.tanh(actor.apply(actor_params, obs)[0])
+
+    def q_all(params, obs, a):
+        return networks.apply_critics(critic, params, obs, a)[..., 0]  # (C, B)
+
+    def init(key, obs_dim: int, alpha) -> Learner:
+        k_actor, k_critic = jax.random.split(key)
+        obs, a = jnp.zeros((obs_dim,), jnp.float32), jnp.zeros((act_dim,), jnp.float32)
+        actor_params = actor.init(k_actor, obs)
+        critic_params = networks.init_critics(critic, k_critic, n_critics, obs, a)
+        log_temp = jnp.asarray(math.log(ent_coef_init), jnp.float32)
+        return Learner(
+            actor=actor_params, critic=critic_params, critic_targ=critic_params, log_temp=log_temp,
+            actor_opt=actor_tx.init(actor_params), critic_opt=critic_tx.init(critic_params),
+            temp_opt=temp_tx.init(log_temp), alpha=jnp.asarray(alpha, jnp.float32),
+            n_updates=jnp.zeros((), jnp.int32),
+        )
+
+    def step(ls: Learner, batch, key):
+        obs, a, r, next_obs, term = batch
+        k_pi, k_next = jax.random.split(key)
+        temp = jnp.exp(ls.log_temp)
+        _, logp = sample(ls.actor, obs, k_pi)
+
+        # (1) temperature
+        t_loss, t_grad = jax.value_and_grad(temperature_loss)(ls.log_temp, logp, target_entropy)
+        t_upd, temp_opt = temp_tx.update(t_grad, ls.temp_opt, ls.log_temp)
+        log_temp = optax.apply_updates(ls.log_temp, t_upd)
+
+        # (2) critics
+        a_next, logp_next = sample(ls.actor, next_obs, k_next)
+        q_next = jnp.min(q_all(ls.critic_targ, next_obs, a_next), axis=0)
+        y = soft_td_target(r, term, q_next, logp_next, temp, gamma)
+
+        def c_loss_fn(params):
+            q = q_all(params, obs, a)
+            per = jax.vmap(lambda q_k: critic_loss(q_k, y, kind, ls.alpha))(q)
+            return jnp.sum(per), jnp.mean(q)
+
+        (c_loss, q_mean), c_grad = jax.value_and_grad(c_loss_fn, has_aux=True)(ls.critic)
+        c_upd, critic_opt = critic_tx.update(c_grad, ls.critic_opt, ls.critic)
+        critic_params = optax.apply_updates(ls.critic, c_upd)
+
+        # (3) actor, against the updated critics, with the step's own sample (same key, same params)
+        def a_loss_fn(params):
+            a_pi, lp = sample(params, obs, k_pi)
+            return actor_loss(lp, jnp.min(q_all(critic_params, obs, a_pi), axis=0), temp)
+
+        a_loss, a_grad = jax.value_and_grad(a_loss_fn)(ls.actor)
+        a_upd, actor_opt = actor_tx.update(a_grad, ls.actor_opt, ls.actor)
+
+        ls = ls.replace(
+            actor=optax.apply_updates(ls.actor, a_upd), actor_opt=actor_opt,
+            critic=critic_params, critic_opt=critic_opt,
+            critic_targ=optax.incremental_update(critic_params, ls.critic_targ, tau),  # (4)
+            log_temp=log_temp, temp_opt=temp_opt, n_updates=ls.n_updates + 1,
+        )
+        return ls, StepMetrics(c_loss, a_loss, t_loss, q_mean, temp, -jnp.mean(logp))
+
+    return SACUpdate(actor=actor, critic=critic, n_critics=n_critics, kind=kind, target_entropy=target_entropy,
+                     init=init, step=step, act=act, sample=sample)
