@@ -67,7 +67,9 @@ __all__ = [
     "evaluate_nominal",
     "grid_and_reference",
     "load_run_folder",
+    "LoadedRuns",
     "evaluate_run_folder",
+    "evaluate_runs",
     "EvalArgs",
     "main",
 ]
@@ -453,7 +455,21 @@ def evaluate_run_folder(folder, grid: int = 10, episodes: int = 30, *, seed: int
     validate_args(EvalArgs(run=str(folder), grid=grid, episodes=episodes, chunk=chunk, seed=seed,
                            episode_length=episode_length, memory_mb=memory_mb))
     t0 = time.time()
-    loaded = load_run_folder(folder)
+    return evaluate_runs(load_run_folder(folder), folder, grid, episodes, seed=seed, chunk=chunk,
+                         episode_length=episode_length, memory_mb=memory_mb, nominal_only=nominal_only,
+                         progress=progress, write=write, mesh=mesh, t0=t0)
+
+
+def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30, *, seed: int = 0,
+                  chunk: Optional[int] = None, episode_length: Optional[int] = None, memory_mb: Optional[int] = None,
+                  nominal_only: bool = False, progress: bool = True, write: bool = True, mesh=None,
+                  evaluator: Optional[Evaluator] = None, t0: Optional[float] = None) -> dict:
+    """:func:`evaluate_run_folder` of runs held in memory: ``loaded`` carries the config, env,
+    trainer, runs.json rows and the stacked actor parameters and heads (as
+    :func:`load_run_folder` returns them, or as ``python -m expectjax.run eval=true`` holds them
+    after training); eval.json and eval.csv go to ``folder``. ``evaluator``: one already built
+    for this env and trainer (its compiled chunk programs are reused; default episode length)."""
+    t0 = time.time() if t0 is None else t0
     env = loaded.env
     uset: UncertaintySetLike = env.uset
     D = _set_dim(uset)
@@ -463,7 +479,8 @@ def evaluate_run_folder(folder, grid: int = 10, episodes: int = 30, *, seed: int
     if D == 0 and progress:
         print(f"expectjax.evaluate: env {loaded.config.env!r} has no uncertainty set: nominal evaluation only",
               file=sys.stderr)
-    ev = make_evaluator(env, policy_fn(loaded.trainer), episode_length)
+    ev = evaluator if evaluator is not None and episode_length is None else \
+        make_evaluator(env, policy_fn(loaded.trainer), episode_length)
     points, grid_ret, nom_ret, chunk_used = grid_and_reference(  # (K, D), (R, K, E), (R, E)
         ev, loaded.actor, loaded.head, points_per_dim=grid, episodes=episodes, key=jax.random.key(seed),
         nominal_only=nominal_only, chunk_size=chunk, memory_bytes=None if memory_mb is None else memory_mb << 20,

@@ -72,6 +72,11 @@ def run_specs(c: Config) -> list[RunSpec]:
     return specs
 
 
+def run_rows(specs: Sequence[RunSpec]) -> list[dict]:
+    """runs.json: one row (index, seed, alpha, name) per run, in program order."""
+    return [dataclasses.asdict(s) | {"name": s.name} for s in specs]
+
+
 def default_out(c: Config) -> Path:
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     tag = f"{c.env}-{c.algo}" + ("-dr" if c.dr else "")
@@ -182,6 +187,8 @@ class Session:
         # --- end sharding
         self.it = 0
         self.ckpt = None
+        self._evaluator = None
+        self._final = None  # (actor, head) of the real runs on the host, once trained (save_params)
 
     def abstract_state(self, rows: int, replicated: bool = False):
         """The state of ``rows`` runs (real ones, then the last repeated) as ShapeDtypeStructs
@@ -328,6 +335,14 @@ class Session:
             "compile_cache": compile_cache.stats(),
         }
 
+    def evaluator(self):
+        """The robust evaluator of this env and policy, built once (eval_every and eval=true)."""
+        from expectjax import evaluate
+
+        if self._evaluator is None:
+            self._evaluator = evaluate.make_evaluator(self.env, evaluate.policy_fn(self.trainer))
+        return self._evaluator
+
     def evaluate_now(self, step: int) -> None:
         """The robust grid (and the nominal point) for every run's current policy: evals.jsonl."""
         import jax
@@ -335,8 +350,6 @@ class Session:
         from expectjax import evaluate
 
         c = self.c
-        if not hasattr(self, "_evaluator"):
-            self._evaluator = evaluate.make_evaluator(self.env, evaluate.policy_fn(self.trainer))
         from expectjax import sharding
 
         # sharding: the real runs' policies on the host (every process takes part in the gather),
@@ -348,7 +361,7 @@ class Session:
         if not hasattr(self, "_eval_mesh"):
             self._eval_mesh = sharding.make_mesh(c.devices, local=True)
         points, grid_ret, nom_ret, _ = evaluate.grid_and_reference(  # one program, one compile
-            self._evaluator, actor, heads, points_per_dim=c.eval_grid, episodes=c.eval_episodes,
+            self.evaluator(), actor, heads, points_per_dim=c.eval_grid, episodes=c.eval_episodes,
             key=jax.random.key(0), mesh=self._eval_mesh)
         nominal = nom_ret.mean(-1)
         grid = evaluate.summarize(grid_ret) if len(points) else None
@@ -370,10 +383,23 @@ class Session:
         st = sharding.to_host((self.state.actor, self.state.critic, jax.vmap(self.trainer.policy_head)(self.state)))
         if not self.is_main:
             return
+        n = len(self.specs)
+        self._final = jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], (st[0], st[2]))
         for s in self.specs:
             actor, critic, head = jax.tree_util.tree_map(lambda x: np.asarray(x[s.index]), st)
             blob = serialization.to_bytes({"actor": actor, "critic": critic, "head": head})
             write_bytes_atomic(self.folder.params(s.index, s.name), blob)
+
+    def evaluate_final(self, mesh=None) -> dict:
+        """eval=true: the robust grid and the nominal score of every run's trained policy, from
+        the state in memory (after :meth:`save_params`; process 0), written to eval.json/eval.csv
+        with the content ``python -m expectjax.evaluate run=FOLDER`` writes."""
+        from expectjax import evaluate
+
+        actor, head = self._final
+        loaded = evaluate.LoadedRuns(self.c, self.env, self.trainer, run_rows(self.specs), actor, np.asarray(head, np.int32))
+        return evaluate.evaluate_runs(loaded, self.out, self.c.eval_grid, self.c.eval_episodes,
+                                      progress=self.c.progress, mesh=mesh, evaluator=self.evaluator())
 
     def close(self) -> None:
         if self.ckpt is not None:
@@ -467,7 +493,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"expectjax: resuming {out} from step {step}", file=sys.stderr)
     elif is_main:
         write_json_atomic(session.folder.config, dataclasses.asdict(c))
-        write_json_atomic(session.folder.runs, [dataclasses.asdict(s) | {"name": s.name} for s in session.specs])
+        write_json_atomic(session.folder.runs, run_rows(session.specs))
     print(f"expectjax: {len(session.specs)} run(s) of {c.algo} on {c.env}{' with DR' if c.dr else ''} -> {out}", file=sys.stderr)
     try:
         summary = session.train(progress=c.progress)
@@ -480,11 +506,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not is_main:  # sharding: process 0 writes the summary and evaluates
         return 0
     write_json_atomic(session.folder.summary, summary)
-    if c.eval:
-        from expectjax.evaluate import evaluate_run_folder
-
-        evaluate_run_folder(out, grid=c.eval_grid, episodes=c.eval_episodes, progress=c.progress,
-                            mesh=sharding.make_mesh(c.devices, local=True))
+    if c.eval:  # the trained state in memory: no file re-read, no env or trainer rebuilt
+        session.evaluate_final(mesh=sharding.make_mesh(c.devices, local=True))
         summary["eval"] = str(session.folder.eval_json)
     print(json.dumps({k: v for k, v in summary.items() if k != "memory_plan"}, indent=2))
     return 0

@@ -79,13 +79,28 @@ def test_sweep_writes_a_complete_folder(tmp_path):
     assert summary["runs"] == 4 and summary["steps_per_run"] == 2000
 
 
-def test_eval_during_and_after_training(tmp_path):
+def test_eval_during_and_after_training(tmp_path, monkeypatch):
+    from expectjax import evaluate
+
     out = tmp_path / "ev"
     args = TINY + ["eval=true", "eval_every=1000", "eval_grid=3", "eval_episodes=2", "seeds=2", f"out={out}"]
-    assert run.main(args) == 0
+
+    def no_reload(*a, **k):
+        raise AssertionError("eval=true must evaluate the trained state in memory, not reload the folder")
+
+    with monkeypatch.context() as m:
+        m.setattr(evaluate, "load_run_folder", no_reload)
+        assert run.main(args) == 0
     rows = [json.loads(l) for l in (out / "evals.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows] == [1000, 1000]  # step 2000 is the final one: eval.json
     assert all(r["worst"] <= r["average"] for r in rows) and all(r["nominal"] is not None for r in rows)
     ev = json.loads((out / "eval.json").read_text())
     assert len(ev["runs"]) == 2 and len(ev["points"]) == 3 and ev["eval"]["episodes"] == 2
     assert (out / "eval.csv").read_text().count("\n") == 1 + 2 * 3
+    # the same content as the evaluation of the finished folder (its files re-read)
+    csv_mem = (out / "eval.csv").read_text()
+    again = evaluate.evaluate_run_folder(out, grid=3, episodes=2, progress=False)
+    volatile = ("wall_s", "compile_cache")
+    strip = lambda d: {k: (strip(v) if isinstance(v, dict) else v) for k, v in d.items() if k not in volatile}  # noqa: E731
+    assert strip(again) == strip(ev)
+    assert (out / "eval.csv").read_text() == csv_mem
