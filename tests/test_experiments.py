@@ -232,3 +232,33 @@ def test_precompile_workers_die_with_their_parent(tmp_path):
         time.sleep(0.2)
     assert not any(alive(p) for p in pids), "compile workers outlived their parent"
     assert rc == 128 + signal.SIGTERM
+
+
+# ----------------------------------------------------------------------- the GPU suite script
+def test_gpu_suite_needs_out_and_a_known_phase(tmp_path):
+    """experiments/gpu_suite.sh: one-line errors with exit code 2, and (with PY=echo standing in
+    for python) the commands it would run, with no time limit unless BUDGET_S is given."""
+    import os
+    import subprocess
+
+    script = str(REPO / "experiments" / "gpu_suite.sh")
+
+    def suite(*args, **env):
+        base = {k: v for k, v in os.environ.items() if k not in ("OUT", "BUDGET_S")}
+        return subprocess.run(["bash", script, *args], env={**base, "PY": "echo", **env},
+                              capture_output=True, text=True, timeout=60)
+
+    r = suite("bench")
+    assert r.returncode == 2 and "OUT is not set" in r.stderr and not r.stdout
+    r = suite("fast", OUT=str(tmp_path / "o"))
+    assert r.returncode == 2 and "unknown phase 'fast'" in r.stderr
+    r = suite("update", OUT=str(tmp_path / "o"), BUDGET_S="ten")
+    assert r.returncode == 2 and "BUDGET_S" in r.stderr
+    assert not (tmp_path / "o").exists()  # nothing created before the arguments are checked
+    r = suite("envstep", "--envs", "humanoidstandup", OUT=str(tmp_path / "o"))
+    assert r.returncode == 0, r.stderr
+    line = next(x for x in r.stdout.splitlines() if "env_solver_probe.py" in x)
+    assert line.endswith(f"--out {tmp_path / 'o'}/env_step.json --envs humanoidstandup")
+    r = suite("bench", OUT=str(tmp_path / "o"))
+    scripts = [x.split()[0].rsplit("/", 1)[-1] for x in r.stdout.splitlines() if ".py" in x]
+    assert r.returncode == 0 and scripts == ["bench.py", "rejax_compare.py", "bench.py"]
