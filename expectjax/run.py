@@ -29,7 +29,7 @@ import numpy as np
 from expectjax import config as config_lib
 from expectjax.config import Config
 from expectjax.envs.registry import make_env  # noqa: F401  (also expectjax.run.make_env)
-from expectjax.errors import ConfigError, MemoryPlanError, NonFiniteError
+from expectjax.errors import CheckpointLayoutError, ConfigError, MemoryPlanError, NonFiniteError
 from expectjax.io import write_bytes_atomic, write_json_atomic, write_text_atomic
 from expectjax.layout import RunFolder
 
@@ -489,7 +489,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             shutil.rmtree(out, ignore_errors=True)
         raise
     if c.resume:
-        step = session.restore()
+        try:
+            step = session.restore()
+        except CheckpointLayoutError as e:  # a checkpoint of another state layout: refused, nothing written
+            session.close()
+            print(f"expectjax.run: error: {e}", file=sys.stderr)
+            return 2
         print(f"expectjax: resuming {out} from step {step}", file=sys.stderr)
     elif is_main:
         write_json_atomic(session.folder.config, dataclasses.asdict(c))

@@ -120,3 +120,62 @@ def test_resume_of_a_finished_run_is_a_no_op(tmp_path, uninterrupted):
     r = cli([f"resume={out}"])
     assert r.returncode == 0, r.stderr[-2000:]
     assert "from step 3000" in r.stderr and param_bytes(out) == before
+
+
+def test_checkpoint_of_another_layout_is_refused_naming_the_fields(tmp_path):
+    """Leaves are stored under their tree paths: a state that gained, lost or reshaped a field is
+    refused with the fields named, never restored into the wrong leaves."""
+    from flax import struct
+
+    from expectjax.checkpoint import CheckpointLayoutError, Checkpointer
+
+    @struct.dataclass
+    class Old:
+        w: jax.Array
+        b: jax.Array
+        key: jax.Array
+
+    @struct.dataclass
+    class New:  # gained `extra`, lost `b`
+        w: jax.Array
+        extra: jax.Array
+        key: jax.Array
+
+    old = Old(w=jnp.arange(6.0).reshape(2, 3), b=jnp.ones(3), key=jax.random.key(3))
+    ck = Checkpointer(tmp_path / "c")
+    ck.save(5, old, {"it": 5})
+    assert (tmp_path / "c" / "5" / "layout").is_dir()
+    step, back, _ = ck.restore_latest(jax.eval_shape(lambda: old))  # the same layout restores
+    assert step == 5 and isinstance(back, Old)
+    np.testing.assert_array_equal(back.w, old.w)
+    new = New(w=old.w, extra=jnp.zeros(3), key=old.key)
+    with pytest.raises(CheckpointLayoutError) as e:
+        ck.restore_latest(jax.eval_shape(lambda: new))
+    msg = str(e.value)
+    assert "missing fields .extra" in msg and "extra fields .b" in msg and "\n" not in msg
+    reshaped = Old(w=jnp.zeros((2, 4)), b=old.b, key=old.key)
+    with pytest.raises(CheckpointLayoutError, match=r"changed fields \.w \(saved \(2, 3\) float32, expected \(2, 4\)"):
+        ck.restore_latest(jax.eval_shape(lambda: reshaped))
+    swapped = {"b": old.b, "w": old.w, "key": old.key}  # same leaves, other structure
+    with pytest.raises(CheckpointLayoutError, match=r"missing fields \['b'\], \['key'\], \['w'\]"):
+        ck.restore_latest(jax.eval_shape(lambda: swapped))
+    ck.close()
+
+
+def test_resume_refuses_a_checkpoint_of_another_layout(tmp_path, uninterrupted, capsys, monkeypatch):
+    out = tmp_path / "other"
+    shutil.copytree(uninterrupted, out)
+    before = param_bytes(out)
+    real = run.Session.abstract_state
+
+    def gained_a_field(self, rows, replicated=False):  # the carried env state gained an info entry
+        a = real(self, rows, replicated)
+        info = {**a.env_state.info, "new": jax.ShapeDtypeStruct((rows,), jnp.float32)}
+        return a.replace(env_state=a.env_state.replace(info=info))
+
+    monkeypatch.setattr(run.Session, "abstract_state", gained_a_field)
+    assert run.main([f"resume={out}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("expectjax.run: error: checkpoint step 3000"), err
+    assert "missing fields .env_state.info['new']" in err[-1] and "extra fields" not in err[-1], err[-1]
+    assert param_bytes(out) == before
