@@ -1,6 +1,6 @@
 PY ?= python
 
-.PHONY: install test bench smoke gpu-bench
+.PHONY: install test test-fast bench smoke gpu-bench
 
 install:
 	$(PY) -m pip install -e ".[test]"
@@ -9,6 +9,13 @@ install:
 # one worker); the workers share the session's compilation cache (tests/conftest.py)
 test:
 	$(PY) -m pytest -q -n auto --maxprocesses 4 --dist loadfile tests
+
+# the edit loop: the toy-env (pointmass) and pure tests, no MJX program compiled; under 3 minutes
+# on 2 CPU cores. `make test` (the whole suite) is what CI runs.
+FAST_TESTS = tests/test_imports.py tests/test_layout.py tests/test_losses.py tests/test_replay.py \
+	tests/test_bandit.py tests/test_train.py tests/test_cli.py tests/test_evaluate.py
+test-fast:
+	$(PY) -m pytest -q -n 2 --dist loadfile -m "not slow" $(FAST_TESTS)
 
 smoke:
 	$(PY) -m expectjax.run preset=smoke

@@ -352,6 +352,7 @@ class EvalArgs:
 
 EVAL_FIELDS = tuple(f.name for f in dataclasses.fields(EvalArgs))
 USAGE = """usage: python -m expectjax.evaluate run=OUTPUT_FOLDER [grid=10] [episodes=30] [chunk=N] [seed=0]
+(installed: expectjax-evaluate run=OUTPUT_FOLDER ...)
 
 Evaluates every run of a finished training folder (one vmapped program) on its env's
 uncertainty set: per-point mean returns R_k, worst case min_k R_k, average mean_k R_k, and the

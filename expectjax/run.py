@@ -33,7 +33,7 @@ from expectjax.errors import CheckpointLayoutError, ConfigError, MemoryPlanError
 from expectjax.io import write_bytes_atomic, write_json_atomic, write_text_atomic
 from expectjax.layout import RunFolder
 
-USAGE = """usage: python -m expectjax.run [key=value ...]
+USAGE = """usage: python -m expectjax.run [key=value ...]   (installed: expectjax-run [key=value ...])
 
 Trains TD3 / TD3 with one critic / ExpectRL / AutoExpectRL runs (seeds x alphas) in one
 compiled program. Examples:

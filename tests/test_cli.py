@@ -58,6 +58,21 @@ def test_help(capsys):
     assert "alpha=None" in capsys.readouterr().out
 
 
+def test_console_entry_points(capsys):
+    """pyproject's console scripts name the CLIs' main functions (what ``python -m`` runs)."""
+    import importlib
+    import tomllib
+
+    from cli_helpers import ROOT
+
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts == {"expectjax-run": "expectjax.run:main", "expectjax-evaluate": "expectjax.evaluate:main"}
+    for name, target in scripts.items():
+        module, _, fn = target.partition(":")
+        assert getattr(importlib.import_module(module), fn)(["--help"]) == 0
+        assert name in capsys.readouterr().out
+
+
 def test_sweep_writes_a_complete_folder(tmp_path):
     out = tmp_path / "sweep"
     assert run.main(TINY + ["alpha=0.2,0.5", "seeds=2", f"out={out}"]) == 0
