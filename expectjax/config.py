@@ -17,6 +17,7 @@ from expectjax.envs.registry import TOY_ENV  # noqa: F401  (expectjax.toy.PointM
 from expectjax.errors import ConfigError
 
 ALGOS = ("td3", "td3_single", "expectrl", "auto")
+INITS = ("flax", "torch")  # initial layer weights (expectjax.networks)
 
 
 @dataclass
@@ -46,6 +47,7 @@ class Config:
     train_freq: int = 100  # transitions collected per iteration (over all env slots of a run)
     gradient_steps: int = 100  # gradient steps per iteration (update-to-data ratio 1 by default)
     hidden: List[int] = field(default_factory=lambda: [400, 300])
+    init: str = "flax"  # initial weights: flax (lecun-normal, zero biases) | torch (nn.Linear's U(+-1/sqrt(fan_in)), preset=paper)
     # --- update program (speed only: the same arithmetic, see docs/performance.md) -------
     update_unroll: int = 1  # unroll factor of the scan over delay cycles (and the cycle's own critic steps when > 1)
     fused_adam: bool = False  # one Adam pass over each network's parameters flattened into one vector (optax.flatten)
@@ -98,7 +100,9 @@ def _smoke() -> dict[str, Any]:
 
 
 def _paper() -> dict[str, Any]:
-    return {}
+    """The paper's setup: the Config defaults (its appendix table and TD3's constants) and
+    PyTorch's layer initialisation, which its baseline code (SB3) uses."""
+    return dict(init="torch")
 
 
 PRESETS: dict[str, Callable[[], dict[str, Any]]] = {"paper": _paper, "smoke": _smoke}
@@ -261,6 +265,8 @@ def validate(c: Config) -> None:
         raise ConfigError(f"gamma must lie in (0, 1]; got {c.gamma}")
     if not 0.0 < c.tau <= 1.0:
         raise ConfigError(f"tau must lie in (0, 1]; got {c.tau}")
+    if c.init not in INITS:
+        raise ConfigError(f"init={c.init!r} is not known; accepted: {', '.join(INITS)}")
     if not c.hidden or any(h < 1 for h in c.hidden):
         raise ConfigError(f"hidden must list positive layer widths, e.g. hidden=400,300; got {c.hidden}")
     if c.dr and c.env in registry.ENV_NAMES:  # the toy has a set of its own

@@ -3,6 +3,16 @@
 One head is TD3 / ExpectRL; several heads over a shared body are AutoExpectRL (paper, App. C:
 a shared [400, 300] body and one final layer per alpha). Twin critics are two independent
 parameter sets of the same module, stacked on a leading axis and applied with ``vmap``.
+
+``weight_init`` (the config key ``init``) picks the initial weights of every layer:
+
+* ``"flax"``: flax ``Dense`` defaults, lecun-normal weights (truncated normal, variance
+  1/fan_in) and zero biases;
+* ``"torch"``: PyTorch ``nn.Linear`` defaults, weights and biases both U(+-1/sqrt(fan_in))
+  (variance 1/(3 fan_in)), as in SB3's TD3 (the paper's baseline code) and the M2TD3 reference.
+
+Both give the same parameter tree (``Dense_0``, ...), so checkpoints and the PRNG streams of
+the initialisers do not depend on the choice.
 """
 
 from __future__ import annotations
@@ -13,16 +23,34 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-__all__ = ["Actor", "Critic", "init_critics", "apply_critics", "q_per_head"]
+from expectjax.config import INITS  # ("flax", "torch")
+
+__all__ = ["Actor", "Critic", "INITS", "dense_kwargs", "init_critics", "apply_critics", "q_per_head"]
+
+
+
+def dense_kwargs(init: str, fan_in: int) -> dict:
+    """``nn.Dense`` initialiser arguments for a layer with ``fan_in`` inputs under ``init``."""
+    if init == "flax":
+        return {}
+    if init == "torch":
+        bound = 1.0 / float(fan_in) ** 0.5
+
+        def uniform(key, shape, dtype=jnp.float32):
+            return jax.random.uniform(key, shape, dtype, -bound, bound)
+
+        return dict(kernel_init=uniform, bias_init=uniform)
+    raise ValueError(f"init must be one of {', '.join(INITS)}; got {init!r}")
 
 
 class _Body(nn.Module):
     hidden: Sequence[int]
+    weight_init: str = "flax"
 
     @nn.compact
     def __call__(self, x):
         for width in self.hidden:
-            x = nn.relu(nn.Dense(width)(x))
+            x = nn.relu(nn.Dense(width, **dense_kwargs(self.weight_init, x.shape[-1]))(x))
         return x
 
 
@@ -32,11 +60,12 @@ class Actor(nn.Module):
     hidden: Sequence[int]
     act_dim: int
     n_heads: int = 1
+    weight_init: str = "flax"  # flax | torch (module docstring)
 
     @nn.compact
     def __call__(self, obs):
-        h = _Body(self.hidden)(obs)
-        out = nn.Dense(self.n_heads * self.act_dim)(h)
+        h = _Body(self.hidden, self.weight_init)(obs)
+        out = nn.Dense(self.n_heads * self.act_dim, **dense_kwargs(self.weight_init, h.shape[-1]))(h)
         return jnp.tanh(out.reshape(out.shape[:-1] + (self.n_heads, self.act_dim)))
 
 
@@ -45,11 +74,12 @@ class Critic(nn.Module):
 
     hidden: Sequence[int]
     n_heads: int = 1
+    weight_init: str = "flax"  # flax | torch (module docstring)
 
     @nn.compact
     def __call__(self, obs, act):
-        h = _Body(self.hidden)(jnp.concatenate([obs, act], axis=-1))
-        return nn.Dense(self.n_heads)(h)
+        h = _Body(self.hidden, self.weight_init)(jnp.concatenate([obs, act], axis=-1))
+        return nn.Dense(self.n_heads, **dense_kwargs(self.weight_init, h.shape[-1]))(h)
 
 
 def init_critics(critic: Critic, key, n_critics: int, obs, act):

@@ -8,8 +8,9 @@ one compiled program, every env slot of every run stepping in one batched physic
 One iteration = collect ``train_freq`` transitions with ``num_envs`` env slots
 (``train_freq / num_envs`` batched env steps), insert them, then ``gradient_steps`` updates. With
 ``num_envs = 1`` this is SB3's TD3 loop of the paper: random actions while fewer than
-``learning_starts`` steps were taken, training once more than ``learning_starts`` steps were
-taken, an actor step and target update after every ``policy_delay``-th critic step.
+``learning_starts`` steps were taken (decided per env step, as SB3's ``_sample_action``),
+training after every iteration that ends with more than ``learning_starts`` steps taken, an
+actor step and target update after every ``policy_delay``-th critic step.
 ``it0`` (the global iteration index) is an unbatched argument, so the warm-up test stays a
 real branch (``lax.cond``) under ``vmap``: no update is computed and thrown away.
 """
@@ -122,8 +123,8 @@ def make_train(config: Config, env) -> Trainer:
     N = c.num_envs
     env_steps_per_iter = c.train_freq // N
     obs_dim, act_dim = env.observation_size, env.action_size
-    actor = networks.Actor(tuple(c.hidden), act_dim, H)
-    critic = networks.Critic(tuple(c.hidden), H)
+    actor = networks.Actor(tuple(c.hidden), act_dim, H, weight_init=c.init)
+    critic = networks.Critic(tuple(c.hidden), H, weight_init=c.init)
     actor_tx = optax.adam(c.actor_lr)
     critic_tx = optax.adam(c.critic_lr)
     if c.fused_adam:  # elementwise Adam on one concatenated vector: the same numbers, fewer kernels
@@ -288,11 +289,12 @@ def make_train(config: Config, env) -> Trainer:
         """Global iteration ``it`` (unbatched): collect train_freq transitions, then learn."""
         key, k_collect, k_learn = jax.random.split(ts.key, 3)
         ts = ts.replace(key=key)
-        random_phase = it * c.train_freq < c.learning_starts
+        # SB3's rule, per batched env step: random actions while fewer than learning_starts steps
+        # were taken before it (so a learning_starts that is not a multiple of train_freq or of
+        # num_envs switches to the policy inside an iteration, as SB3 does)
+        random_phase = it * c.train_freq + jnp.arange(env_steps_per_iter) * N < c.learning_starts
         keys = jax.random.split(k_collect, env_steps_per_iter)
-        ts, (tr, ret_sum, n_done) = jax.lax.scan(
-            env_step, ts, (keys, jnp.broadcast_to(random_phase, (env_steps_per_iter,)))
-        )
+        ts, (tr, ret_sum, n_done) = jax.lax.scan(env_step, ts, (keys, random_phase))
         flat = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), tr)  # (T * N, ...)
         ts = ts.replace(replay=replay.insert(ts.replay, *flat), steps=ts.steps + c.train_freq)
         do_learn = (it + 1) * c.train_freq > c.learning_starts

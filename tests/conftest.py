@@ -43,6 +43,7 @@ from expectjax.train import make_train
 TOY = dict(
     env="pointmass", steps=6000, num_envs=4, learning_starts=1000, train_freq=100, gradient_steps=100,
     hidden=[32, 32], buffer_size=10_000, batch_size=64, actor_lr=1e-3, critic_lr=1e-3, chunk_steps=1000,
+    init="flax",  # preset=paper's default is init=torch; the toy tests keep flax's layers (their numbers predate it)
 )
 
 

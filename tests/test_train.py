@@ -182,3 +182,82 @@ def test_short_run_learns(toy_expectrl):
     after = [float(score(take(st.actor, i), jax.random.key(9))) for i in range(2)]
     assert max(before) < 35, before  # doing nothing scores ~33: 1 - E[x^2] = 2/3 per step
     assert min(after) > 44, after
+
+
+def test_learning_starts_inside_an_iteration_follows_sb3():
+    """learning_starts=1050 with train_freq=100 over 4 slots (25 batched steps an iteration):
+    as SB3's ``_sample_action`` (random while ``num_timesteps < learning_starts``, counted before
+    each batched step) iteration 10 takes random actions at its steps 1000, 1004, ..., 1048 and
+    the policy's from 1052 on; it learns after it (1100 > 1050, SB3's ``learn``), iteration 9 not."""
+    from conftest import toy_config
+    from expectjax.toy import PointMass
+    from expectjax.train import make_train
+
+    tr = make_train(toy_config(learning_starts=1050, expl_noise=0.0), PointMass())
+    ts = tr.init(jax.random.key(0), jnp.float32(0.5))
+    iteration = jax.jit(tr.iteration)
+    for it, n_random, learns in [(9, 100, 0.0), (10, 13 * 4, 1.0)]:
+        after, m = iteration(ts, it)
+        r = after.replay
+        obs, act = np.asarray(r.obs[:100]), np.asarray(r.act[:100])  # row = batched step * 4 + slot
+        policy = np.asarray(tr.act(ts.actor, jnp.asarray(obs), jnp.zeros((100,), jnp.int32)))
+        gap = np.abs(act - policy).max(axis=1)
+        assert np.all(gap[:n_random] > 1e-3), it  # uniform draws, not the policy's
+        np.testing.assert_allclose(act[n_random:], policy[n_random:], atol=1e-6)  # expl_noise=0
+        assert float(m.learn_iters) == learns
+        assert int(after.n_updates) == (100 if learns else 0)
+
+
+def test_target_noise_distribution_and_clipping(toy_expectrl):
+    """Target policy smoothing seen through the targets alone: with a constant target actor
+    a = tanh(b) and a target critic Q(s, a) = a exactly (hand-set weights, ReLUs in their linear
+    range), y / gamma is the smoothed target action clip(a + clip(N(0, 0.2^2), +-0.5), +-1).
+    Checked: its spread, the share of noise draws clipped at +-0.5 (P(|N| > 2.5 sd) = 1.24%),
+    and at a = 0.9 the share clipped at the action bound 1 (P(N > 0.5 sd) = 30.9%)."""
+    from scipy import stats
+
+    tr, c = toy_expectrl.trainer, toy_expectrl.config
+    st = take(toy_expectrl.start([0]), 0)
+    B = 40_000
+
+    def critic_reads_action(params):
+        p = jax.tree_util.tree_map(jnp.zeros_like, params)["params"]
+        k0 = p["_Body_0"]["Dense_0"]["kernel"].at[:, -1, 0].set(1.0)  # unit 0 <- the action (last input)
+        b0 = p["_Body_0"]["Dense_0"]["bias"].at[:, 0].set(10.0)  # stays positive: ReLU is the identity
+        k1 = p["_Body_0"]["Dense_1"]["kernel"].at[:, 0, 0].set(1.0)
+        kh = p["Dense_0"]["kernel"].at[:, 0, :].set(1.0)
+        bh = p["Dense_0"]["bias"] - 10.0
+        return {"params": {"_Body_0": {"Dense_0": {"kernel": k0, "bias": b0},
+                                       "Dense_1": {"kernel": k1, "bias": p["_Body_0"]["Dense_1"]["bias"]}},
+                           "Dense_0": {"kernel": kh, "bias": bh}}}
+
+    def constant_actor(params, a):
+        p = jax.tree_util.tree_map(jnp.zeros_like, params)
+        return {"params": {**p["params"], "Dense_0": {"kernel": p["params"]["Dense_0"]["kernel"],
+                                                      "bias": jnp.full_like(p["params"]["Dense_0"]["bias"], np.arctanh(a))}}}
+
+    assert st.actor_targ["params"]["Dense_0"]["bias"].shape == (1,)  # one action dimension
+    obs = jax.random.normal(jax.random.key(2), (B, 2))
+    zeros = jnp.zeros((B,))
+    targets = jax.jit(tr.targets)
+    for a in (0.0, 0.9):
+        s2 = st.replace(actor_targ=constant_actor(st.actor_targ, a), critic_targ=critic_reads_action(st.critic_targ))
+        a_next = np.asarray(targets(s2, zeros, obs, zeros, jax.random.key(3)))[:, 0] / c.gamma
+        assert a_next.min() >= -1.0 and a_next.max() <= 1.0 + 1e-6
+        noise = a_next - a
+        clip = c.target_noise_clip
+        at_clip = np.mean(np.abs(np.abs(noise) - clip) < 1e-5)
+        if a == 0.0:
+            assert np.abs(noise).max() <= clip + 1e-5
+            expected = 2 * stats.norm.sf(clip / c.target_noise)  # 1.24%
+            assert abs(at_clip - expected) < 4 * np.sqrt(expected / B)
+            inside = noise[np.abs(noise) < clip - 1e-5]  # the unclipped draws: a normal of sd 0.2 truncated at 2.5 sd
+            sd = stats.truncnorm(-clip / c.target_noise, clip / c.target_noise, scale=c.target_noise).std()
+            np.testing.assert_allclose(inside.std(), sd, rtol=0.02)
+            assert abs(inside.mean()) < 4 * sd / np.sqrt(inside.size)
+            assert stats.kstest(inside, stats.truncnorm(-clip / c.target_noise, clip / c.target_noise,
+                                                        scale=c.target_noise).cdf).pvalue > 1e-3
+        else:
+            at_bound = np.mean(a_next > 1.0 - 1e-6)
+            expected = stats.norm.sf((1.0 - a) / c.target_noise)  # 30.9%
+            assert abs(at_bound - expected) < 4 * np.sqrt(expected * (1 - expected) / B)

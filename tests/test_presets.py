@@ -1,0 +1,38 @@
+"""preset=paper pinned to the paper's appendix table and TD3's own constants, as literals.
+
+The paper (appendix "Hyperparameters"): learning rate actor 3e-4, critic 3e-3, batch size 100,
+memory size 3e5, gamma 0.99, polyak update 0.995 (the kept fraction: tau = 0.005 in SB3's
+convention, target <- (1 - tau) target + tau online), 7e4 steps before training, train
+frequency and gradient steps 100, hidden layers [400, 300] for actor and critic; its baseline is
+SB3's TD3, whose own constants are policy delay 2, target noise 0.2 clipped at 0.5, exploration
+noise 0.1 and PyTorch's nn.Linear initialisation; AutoExpectRL: arms {0.2, 0.3, 0.4, 0.5},
+bandit step size 0.2. The robust protocol (M2TD3's): a 10-point grid per dimension, 30
+episodes per point. The numbers below are typed from those sources, not read from the code.
+"""
+
+from expectjax import config as config_lib
+
+PAPER = dict(
+    actor_lr=3e-4, critic_lr=3e-3, batch_size=100, buffer_size=300_000, gamma=0.99, tau=0.005,
+    learning_starts=70_000, train_freq=100, gradient_steps=100, hidden=[400, 300],
+    policy_delay=2, target_noise=0.2, target_noise_clip=0.5, expl_noise=0.1, init="torch",
+    arms=[0.2, 0.3, 0.4, 0.5], eta=0.2, num_envs=1, eval_grid=10, eval_episodes=30,
+)
+
+
+def test_preset_paper_is_the_papers_table():
+    c = config_lib.make(env="hopper", preset="paper")
+    got = {k: getattr(c, k) for k in PAPER}
+    assert got == PAPER
+    assert config_lib.make(env="hopper") == c  # paper is the default preset
+
+
+def test_polyak_reading():
+    """The table's 0.995 is the fraction of the target kept: tau = 1 - 0.995."""
+    assert abs(config_lib.make(env="hopper").tau - (1 - 0.995)) < 1e-12
+
+
+def test_other_presets_do_not_leak_into_paper():
+    smoke = config_lib.make(env="hopper", preset="smoke")
+    assert (smoke.hidden, smoke.init) == ([64, 64], "flax")
+    assert config_lib.make(env="hopper", preset="paper").hidden == [400, 300]
