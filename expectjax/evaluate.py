@@ -28,6 +28,13 @@ Choices worth knowing:
   repeating the last real slot and the padding is dropped. The default chunk comes from a
   bytes-per-slot estimate (:func:`default_chunk_size`).
 * ``std`` is the per-point standard deviation over episodes (ddof = 0).
+* AutoExpectRL (``algo=auto``), ``auto_eval=best_return`` (default): "in the testing phase
+  the best arm is chosen to maximize the reward" (paper, App. C). Every head is evaluated on the
+  same slots; each run reports every head's nominal, worst and average scores (``heads`` in
+  eval.json) and, as its own scores, those of its best head: the highest grid average
+  (mean_k R_k), or the highest nominal mean where there is no grid. ``auto_eval=best_weight``
+  evaluates only the head the bandit weights most at the end of training (what ``head`` in the
+  run's parameters file names).
 """
 
 from __future__ import annotations
@@ -74,6 +81,7 @@ __all__ = [
     "main",
 ]
 
+AUTO_EVAL = ("best_return", "best_weight")
 CPU_MEMORY_BYTES = 1 << 30  # default budget of the live slot data on a CPU (or a device without stats)
 DEVICE_MEMORY_FRACTION = 0.25  # on an accelerator: this fraction of its memory (replay buffers may live there)
 SLOT_BYTES_FACTOR = 8  # estimated peak bytes of one slot / bytes of its carried env state
@@ -347,6 +355,7 @@ class EvalArgs:
     episode_length: Optional[int] = None  # cap on steps per episode (default: the env's 1000); for smoke tests
     memory_mb: Optional[int] = None  # memory budget of the default chunk (default: 1/4 of the device's, 1 GiB on CPU)
     nominal_only: bool = False  # skip the grid (what Table 1 needs)
+    auto_eval: str = "best_return"  # algo=auto: best_return (every head, the best reported) | best_weight (the bandit's head only)
     progress: bool = True  # tqdm bar over chunks (stderr)
 
 
@@ -383,6 +392,8 @@ def validate_args(a: EvalArgs) -> None:
         raise EvalError(f"episode_length must be >= 1; got {a.episode_length}")
     if a.memory_mb is not None and a.memory_mb < 1:
         raise EvalError(f"memory_mb must be >= 1; got {a.memory_mb}")
+    if a.auto_eval not in AUTO_EVAL:
+        raise EvalError(f"auto_eval={a.auto_eval!r} is not known; accepted: {', '.join(AUTO_EVAL)}")
 
 
 def check_run_folder(folder) -> Path:
@@ -445,26 +456,29 @@ def _num(x) -> Optional[float]:
 
 def evaluate_run_folder(folder, grid: int = 10, episodes: int = 30, *, seed: int = 0, chunk: Optional[int] = None,
                         episode_length: Optional[int] = None, memory_mb: Optional[int] = None,
-                        nominal_only: bool = False, progress: bool = True, write: bool = True, mesh=None) -> dict:
+                        nominal_only: bool = False, progress: bool = True, write: bool = True, mesh=None,
+                        auto_eval: str = "best_return") -> dict:
     """Evaluates every run of a finished training folder and (``write``) writes eval.json and
     eval.csv into it (atomically). Returns the eval.json dict.
 
     The grid and the reference omega are evaluated together: one compiled program, all runs
     vmapped. A base env with no uncertainty set (D = 0) gets the nominal evaluation only.
-    ``mesh``: the slots split over its devices (:func:`run_slots`).
+    ``mesh``: the slots split over its devices (:func:`run_slots`). ``auto_eval``: which heads of
+    an AutoExpectRL run are evaluated (module docstring).
     """
     validate_args(EvalArgs(run=str(folder), grid=grid, episodes=episodes, chunk=chunk, seed=seed,
-                           episode_length=episode_length, memory_mb=memory_mb))
+                           episode_length=episode_length, memory_mb=memory_mb, auto_eval=auto_eval))
     t0 = time.time()
     return evaluate_runs(load_run_folder(folder), folder, grid, episodes, seed=seed, chunk=chunk,
                          episode_length=episode_length, memory_mb=memory_mb, nominal_only=nominal_only,
-                         progress=progress, write=write, mesh=mesh, t0=t0)
+                         progress=progress, write=write, mesh=mesh, t0=t0, auto_eval=auto_eval)
 
 
 def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30, *, seed: int = 0,
                   chunk: Optional[int] = None, episode_length: Optional[int] = None, memory_mb: Optional[int] = None,
                   nominal_only: bool = False, progress: bool = True, write: bool = True, mesh=None,
-                  evaluator: Optional[Evaluator] = None, t0: Optional[float] = None) -> dict:
+                  evaluator: Optional[Evaluator] = None, t0: Optional[float] = None,
+                  auto_eval: str = "best_return") -> dict:
     """:func:`evaluate_run_folder` of runs held in memory: ``loaded`` carries the config, env,
     trainer, runs.json rows and the stacked actor parameters and heads (as
     :func:`load_run_folder` returns them, or as ``python -m expectjax.run eval=true`` holds them
@@ -482,15 +496,27 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
               file=sys.stderr)
     ev = evaluator if evaluator is not None and episode_length is None else \
         make_evaluator(env, policy_fn(loaded.trainer), episode_length)
-    points, grid_ret, nom_ret, chunk_used = grid_and_reference(  # (K, D), (R, K, E), (R, E)
-        ev, loaded.actor, loaded.head, points_per_dim=grid, episodes=episodes, key=jax.random.key(seed),
+    R = len(loaded.runs)
+    H = len(loaded.config.arms) if loaded.config.algo == "auto" and auto_eval == "best_return" else 1
+    actor, head = loaded.actor, loaded.head
+    if H > 1:  # every head of every run as a policy of its own: run-major, R * H policies
+        actor = jax.tree_util.tree_map(lambda x: np.repeat(np.asarray(x), H, axis=0), actor)
+        head = np.tile(np.arange(H, dtype=np.int32), R)
+    points, grid_ret, nom_ret, chunk_used = grid_and_reference(  # (K, D), (R*H, K, E), (R*H, E)
+        ev, actor, head, points_per_dim=grid, episodes=episodes, key=jax.random.key(seed),
         nominal_only=nominal_only, chunk_size=chunk, memory_bytes=None if memory_mb is None else memory_mb << 20,
         progress=progress, desc=f"eval {loaded.config.env}", mesh=mesh)
+    per_head = None
+    if H > 1:
+        grid_ret, nom_ret, per_head, best = _best_heads(grid_ret, nom_ret, R, H, nominal_only, loaded.config.arms)
+        chosen = best
+    else:
+        chosen = loaded.head
     s = summarize(grid_ret) if not nominal_only else None
     out_runs = []
     for i, r in enumerate(loaded.runs):
         row = {"index": r["index"], "seed": r["seed"], "alpha": r.get("alpha"), "name": r["name"],
-               "head": int(loaded.head[i]),
+               "head": int(chosen[i]),
                "nominal": {"mean": _num(nom_ret[i].mean()), "std": _num(nom_ret[i].std()), "episodes": episodes}}
         if s is not None:
             row.update({
@@ -502,6 +528,11 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
             })
         else:
             row.update({"worst": None, "average": None, "worst_point": None, "per_point_mean": None, "per_point_std": None})
+        if loaded.config.algo == "auto":
+            row["auto_eval"] = auto_eval
+            row["bandit_head"] = int(loaded.head[i])  # the bandit's highest-weight head at the end of training
+            if per_head is not None:
+                row["heads"] = per_head[i]
         out_runs.append(row)
     result = {
         "run_folder": str(folder),
@@ -512,7 +543,8 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
         "set": {"name": uset.name, "names": names, "low": np.asarray(uset.low).tolist(),
                 "high": np.asarray(uset.high).tolist(), "reference": ref.tolist()},
         "eval": {"grid": None if nominal_only else grid, "episodes": episodes, "seed": seed, "chunk": chunk_used,
-                 "runs_per_program": len(loaded.runs), "device": str(jax.devices()[0]),
+                 "runs_per_program": len(loaded.runs) * H, "auto_eval": auto_eval if loaded.config.algo == "auto" else None,
+                 "device": str(jax.devices()[0]),
                  "episode_length": ev.episode_length, "points": int(points.shape[0]),
                  "compile_cache": compile_cache.stats(),
                  "protocol": "R_k = mean return over episodes at grid point k; worst = min_k R_k; average = mean_k R_k; "
@@ -526,6 +558,34 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
         write_text_atomic(rf.eval_csv, _csv_text(result, grid_ret, nom_ret))
         write_json_atomic(rf.eval_json, result)
     return result
+
+
+def _best_heads(grid_ret, nom_ret, R: int, H: int, nominal_only: bool, arms):
+    """Per run, every head's scores and the best head's returns (module docstring).
+
+    ``grid_ret (R*H, K, E)`` and ``nom_ret (R*H, E)`` are run-major. Returns the best heads'
+    ``(grid (R, K, E), nominal (R, E))``, per run the list of every head's scores, and the best
+    head of each run (ties: the lowest index).
+    """
+    grid_ret = np.asarray(grid_ret).reshape((R, H) + np.shape(grid_ret)[1:])
+    nom_ret = np.asarray(nom_ret).reshape(R, H, -1)
+    nominal = nom_ret.mean(-1)  # (R, H)
+    if nominal_only:
+        score = nominal
+    else:
+        s = summarize(grid_ret)  # (R, H) worst / average
+        score = s["average"]
+    best = np.argmax(np.where(np.isfinite(score), score, -np.inf), axis=1).astype(np.int32)
+    per_head = []
+    for i in range(R):
+        rows = []
+        for h in range(H):
+            rows.append({"head": h, "alpha": float(arms[h]), "nominal": _num(nominal[i, h]),
+                         "worst": None if nominal_only else _num(s["worst"][i, h]),
+                         "average": None if nominal_only else _num(s["average"][i, h]), "best": bool(h == best[i])})
+        per_head.append(rows)
+    idx = np.arange(R)
+    return grid_ret[idx, best], nom_ret[idx, best], per_head, best
 
 
 def _csv_text(result: dict, grid_ret: np.ndarray, nom_ret: np.ndarray) -> str:
@@ -563,11 +623,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     compile_cache.enable()
     res = evaluate_run_folder(a.run, a.grid, a.episodes, seed=a.seed, chunk=a.chunk, episode_length=a.episode_length,
-                              memory_mb=a.memory_mb, nominal_only=a.nominal_only, progress=a.progress)
+                              memory_mb=a.memory_mb, nominal_only=a.nominal_only, progress=a.progress,
+                              auto_eval=a.auto_eval)
     for r in res["runs"]:
         msg = f"{r['name']}: nominal {r['nominal']['mean']:.2f}"
         if r["worst"] is not None:
             msg += f", worst {r['worst']:.2f} at {r['worst_point']}, average {r['average']:.2f}"
+        if r.get("heads"):
+            msg += " (best head " + str(r["head"]) + " of " + ", ".join(
+                f"{h['head']}: {h['average'] if h['average'] is not None else h['nominal']:.2f}" for h in r["heads"]) + ")"
         print(msg)
     print(f"wrote {RunFolder(a.run).eval_json} and eval.csv ({res['wall_s']} s)", file=sys.stderr)
     return 0

@@ -179,7 +179,8 @@ def evaluate(folder: Path, *, grid: int, episodes: int, seed: int, episode_lengt
         e = ev["eval"]
         if e["episodes"] == episodes and e["seed"] == seed and (ev["nominal_only"] or e["grid"] == grid) \
                 and (episode_length is None or e["episode_length"] == episode_length) \
-                and (nominal_only or not ev["nominal_only"]):
+                and (nominal_only or not ev["nominal_only"]) \
+                and (ev["algo"] != "auto" or e.get("auto_eval") == "best_return"):  # every head evaluated
             log(f"reusing {p}")
             return ev
     log(f"evaluating {folder}")
@@ -192,6 +193,38 @@ def log(msg: str) -> None:
 
 
 # ---------------------------------------------------------------------------- aggregation
+def auto_head_rows(evals: dict, envs: Sequence[str], metrics: Sequence[str]):
+    """(header, rows) of every AutoExpectRL head's score per env and metric (eval.json ``heads``)."""
+    rows, n_heads = [], 0
+    for env in envs:
+        ev = evals.get(env, {}).get("auto")
+        runs = [r for r in (ev or {}).get("runs", []) if r.get("heads")]
+        if not runs:
+            continue
+        unit = paper.scale(env)
+        H = len(runs[0]["heads"])
+        n_heads = max(n_heads, H)
+        for metric in metrics:
+            cells = []
+            for h in range(H):
+                v = np.asarray([np.nan if r["heads"][h][metric] is None else r["heads"][h][metric] for r in runs])
+                v = v[np.isfinite(v)]
+                se = v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else np.nan
+                n_best = sum(int(r["heads"][h]["best"]) for r in runs)
+                cells.append((fmt(v.mean(), se, unit, len(v)) if len(v) else "-") + f", best {n_best}")
+            rows.append([paper.PAPER_ROW.get(env, env), metric, *cells])
+    alphas = []
+    for env in envs:
+        ev = evals.get(env, {}).get("auto")
+        for r in (ev or {}).get("runs", []):
+            if r.get("heads"):
+                alphas = [h["alpha"] for h in r["heads"]]
+                break
+    header = ["env", "metric"] + [f"head {h} (α={a:g})" for h, a in enumerate(alphas)]
+    return header, rows
+
+
+
 def seed_values(ev: dict, metric: str, alpha: Optional[float] = None) -> np.ndarray:
     """One value per training seed (runs of ``alpha`` only, when given)."""
     out = []
@@ -445,6 +478,13 @@ def run_table(*, name: str, title: str, args, extra: Sequence[str], methods: Seq
           md_table(header, rows), ""]
     if alpha_rows:
         md += ["## Every expectile", "", md_table(alpha_header, alpha_rows), ""]
+    head_header, head_rows = auto_head_rows(evals, args.envs, metrics)
+    if head_rows:
+        md += ["## AutoExpectRL: every head", "",
+               "Each run is evaluated with every head; its reported score (the Auto column) is that of "
+               "its best head (highest grid average, or nominal mean without a grid: `auto_eval=best_return`). "
+               "Mean ± standard error over seeds of each head's score; `best` counts the runs whose best "
+               "head it was.", "", md_table(head_header, head_rows), ""]
     if paper_extra:
         md += [paper_extra(stats), ""]
     md += ["## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in figures] + [""]

@@ -93,17 +93,23 @@ def compiled(name: str, integrator: int | None = None) -> CompiledEnv:
 
 
 def make_gym(base: str, omega=None, set_name: str | None = None,
-             integrator: int | None = None):
+             integrator: int | None = None, contact_forces: bool | None = None):
     """Gymnasium's ``*-v4`` env (unwrapped), optionally with a set's omega set by hand.
 
     HumanoidStandup's XML solver PGS is replaced by Newton (MJX has no PGS), iterations as
-    in the XML; every other option is Gymnasium's own.
+    in the XML; every other option is Gymnasium's own. ``contact_forces`` (Ant only; None:
+    as expectjax's default for ``set_name``) is Ant-v4's ``use_contact_forces``.
     """
     import gymnasium
 
+    kwargs = {}
+    if base == "ant":
+        if contact_forces is None:
+            contact_forces = envs.registry.contact_forces_default(set_name or base)
+        kwargs["use_contact_forces"] = bool(contact_forces)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        g = gymnasium.make(GYM_IDS[base]).unwrapped
+        g = gymnasium.make(GYM_IDS[base], **kwargs).unwrapped
     g.model.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
     if integrator is not None:
         g.model.opt.integrator = integrator

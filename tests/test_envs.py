@@ -146,6 +146,30 @@ def test_parity_with_gymnasium(base, scenario, which):
               f"(tolerance {TOL[mode][base]:.0e})", end="")
         assert worst(res) <= TOL[mode][base]
         np.testing.assert_array_equal(res["term"], res["term_ref"])
+    if base == "ant":
+        check_ant_without_contact_forces(ce, omega, acts)
+
+
+def check_ant_without_contact_forces(ce, omega, acts):
+    """Ant-v4's default definition (``use_contact_forces=False``, env ``ant``) on the physics of
+    the compiled contact-force env: its observation is the first 27 entries and its reward
+    the reward without the contact cost; both against Gymnasium's default Ant-v4, one step
+    from the same mid-episode state (reusing the compiled step: no compile of its own)."""
+    assert ce.env.use_contact_forces and ce.env.observation_size == 111
+    plain = envs.make("ant3", use_contact_forces=False)
+    state, _ = start(ce, "ant", omega, "warm")
+    g = make_gym("ant", omega, ce.name, integrator=ce.integrator, contact_forces=False)
+    g.reset(seed=0)
+    g.set_state(np.asarray(state.pipeline_state.qpos, np.float64), np.asarray(state.pipeline_state.qvel, np.float64))
+    after = ce.step(state, jnp.asarray(acts[0]))
+    o, r, *_ = g.step(acts[0].astype(np.float64))
+    sys = plain.model(after.info["omega"])
+    obs = np.asarray(plain._get_obs(sys, after.pipeline_state))
+    reward, _, _ = plain._reward(sys, state.pipeline_state, after.pipeline_state, jnp.asarray(acts[0]))
+    np.testing.assert_array_equal(obs, np.asarray(after.obs)[:27])
+    np.testing.assert_allclose(float(reward), float(after.reward - after.metrics["reward_contact"]), rtol=1e-5, atol=1e-5)
+    assert obs.shape == o.shape == (27,)
+    assert worst(dict(obs=obs[None], obs_ref=o[None], rew=np.array([float(reward)]), rew_ref=np.array([r]))) <= TOL["resync"]["ant"]
 
 
 @pytest.mark.parametrize("base", [b for b in BASES if b != "ant"])  # Ant: the Euler test
@@ -314,7 +338,11 @@ def test_make_every_name_and_api():
     for name in envs.ENV_NAMES + envs.SET_NAMES:
         env = envs.make(name)
         base = env.uset.env
-        assert (env.observation_size, env.action_size) == expected[base]
+        if name in ("ant1", "ant2", "ant3"):  # Ant-v4(use_contact_forces=True), as M2TD3's Ant-v2
+            assert (env.observation_size, env.action_size) == (111, 8) and env.use_contact_forces
+            assert "reward_contact" in env.metric_names
+        else:
+            assert (env.observation_size, env.action_size) == expected[base]
         assert env.uset == envs.uncertainty_set(name) and env.episode_length == 1000
         assert env.backend == "mjx"
         d = envs.SOLVER_DEFAULTS[base]
@@ -323,6 +351,11 @@ def test_make_every_name_and_api():
         assert int(env.sys.opt.solver) == 2  # Newton, also for HumanoidStandup (XML: PGS)
     env = envs.make("hopper", solver_iterations=3, ls_iterations=5)
     assert (env.sys.opt.iterations, env.sys.opt.ls_iterations) == (3, 5)
+    assert not envs.make("ant").use_contact_forces  # v4's default
+    assert envs.make("ant", use_contact_forces=True).observation_size == 111
+    assert envs.make("ant1", use_contact_forces=False).observation_size == 27
+    with pytest.raises(TypeError, match="use_contact_forces applies to Ant only"):
+        envs.make("hopper1", use_contact_forces=True)
 
 
 def test_unknown_names_fail_with_the_listing():

@@ -226,3 +226,33 @@ def test_mjx_hopper1_tiny_grid():
     np.testing.assert_allclose(res.points[:, 0], [0.1, 3.0])
     assert np.all(res.returns > 0) and np.all(res.returns <= 20 * 4)  # healthy reward 1 + small terms per step
     assert res.worst == pytest.approx(res.mean.min()) and res.average == pytest.approx(res.mean.mean())
+
+
+def test_auto_evaluates_every_head_and_reports_the_best(tmp_path):
+    """algo=auto: auto_eval=best_return (default) evaluates the 4 heads of each run on the same
+    slots and reports the best head's scores (highest grid average), with every head's scores
+    beside; best_weight evaluates the bandit's head only and gives that head's numbers."""
+    from expectjax import run
+
+    out = tmp_path / "auto"
+    args = [f"{k}={config_lib._dump(v)}" for k, v in TINY.items()]
+    assert run.main(args + ["algo=auto", "seeds=2", f"out={out}"]) == 0
+    best = evaluate.evaluate_run_folder(out, 3, 2, progress=False, write=False)
+    weight = evaluate.evaluate_run_folder(out, 3, 2, progress=False, write=False, auto_eval="best_weight")
+    assert best["eval"]["auto_eval"] == "best_return" and best["eval"]["runs_per_program"] == 2 * 4
+    assert weight["eval"]["runs_per_program"] == 2
+    for b, w in zip(best["runs"], weight["runs"]):
+        heads = b["heads"]
+        assert [h["head"] for h in heads] == [0, 1, 2, 3] and [h["alpha"] for h in heads] == [0.2, 0.3, 0.4, 0.5]
+        averages = [h["average"] for h in heads]
+        assert b["head"] == int(np.argmax(averages)) and sum(h["best"] for h in heads) == 1
+        assert b["average"] == pytest.approx(max(averages), rel=1e-6)
+        assert b["worst"] == pytest.approx(heads[b["head"]]["worst"], rel=1e-6)
+        assert b["nominal"]["mean"] == pytest.approx(heads[b["head"]]["nominal"], rel=1e-6)
+        assert b["worst"] == pytest.approx(min(b["per_point_mean"]))
+        assert len({round(a, 4) for a in averages}) > 1  # the heads are different policies
+        # best_weight: the bandit's head, the same numbers as that head under best_return
+        assert w["head"] == w["bandit_head"] == b["bandit_head"] and "heads" not in w
+        assert w["average"] == pytest.approx(heads[w["head"]]["average"], rel=1e-5, abs=1e-5)
+        assert w["nominal"]["mean"] == pytest.approx(heads[w["head"]]["nominal"], rel=1e-5, abs=1e-5)
+    assert evaluate.main([f"run={out}", "auto_eval=mean"]) == 2

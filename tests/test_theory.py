@@ -149,6 +149,23 @@ def test_expectile_vectorised_and_degenerate():
 
 
 # ------------------------------------------------------ Bellman operators
+def _argmin_expectile_loss(x, p, alpha, points=20001, rounds=3):
+    """argmin_m sum_j p_j |alpha - 1(x_j < m)| (x_j - m)^2 over a fine grid of [min x, max x],
+    refined around the best point ``rounds`` times: no first-order condition, no sorting."""
+    x, p = np.asarray(x, np.float64), np.asarray(p, np.float64)
+    lo, hi = x.min(), x.max()
+    if hi == lo:
+        return lo
+    for _ in range(rounds):
+        m = np.linspace(lo, hi, points)
+        u = x[None, :] - m[:, None]
+        loss = (p[None, :] * np.abs(alpha - (u < 0)) * u**2).sum(1)
+        i = int(np.argmin(loss))
+        step = (hi - lo) / (points - 1)
+        lo, hi = m[max(i - 1, 0)] - step, m[min(i + 1, points - 1)] + step
+    return m[i]
+
+
 def test_expectile_bellman_is_paper_operator():
     # Eq. (eq:exp_robust): r + gamma * m_alpha over s' of v(s'), v(s') = E_pi Q(s', .) or max.
     P, r = random_mdp(5, 3, seed=11)
@@ -159,6 +176,9 @@ def test_expectile_bellman_is_paper_operator():
         for s in range(5):
             for a in range(3):
                 assert TQ[s, a] == pytest.approx(r[s, a] + 0.9 * expectile(v, P[s, a], 0.3), abs=1e-14)
+                # independently of `expectile`: the minimiser of the expectile loss, by brute force
+                m = _argmin_expectile_loss(v, P[s, a], 0.3)
+                assert TQ[s, a] == pytest.approx(r[s, a] + 0.9 * m, abs=1e-6)
     # alpha = 1/2 is the ordinary Bellman operator
     assert np.allclose(expectile_bellman(Q, P, r, 0.9, 0.5, pi=pi),
                        r + 0.9 * P @ next_state_values(Q, pi), atol=1e-13)

@@ -347,10 +347,20 @@ class HalfCheetah(LocomotionEnv):
 
 
 class Ant(LocomotionEnv):
-    """Ant-v4 with ``use_contact_forces=False``: ant.xml, frame skip 5 x 0.01 s, obs 27.
+    """Ant-v4: ant.xml, frame skip 5 x 0.01 s; obs 27, or 111 with ``use_contact_forces``.
 
     The forward reward is the x-velocity of the torso body frame (``xpos[1]``, Gymnasium's
     ``get_body_com("torso")``) as left by the last physics evaluation of the step.
+
+    ``use_contact_forces=True`` is Gymnasium's ``Ant-v4(use_contact_forces=True)`` (the
+    definition of gym's Ant-v2 that M2TD3 trained on): the observation appends the external
+    contact forces ``cfrc_ext`` of all 14 bodies clipped to [-1, 1] (84 numbers) and the reward
+    subtracts ``5e-4 * sum(clipped**2)``. As Gymnasium (``mj_rnePostConstraint`` after
+    ``mj_step``), ``cfrc_ext`` comes from ``mjx.rne_postconstraint`` once after the physics
+    steps, so it is zero in the reset observation, and it is expressed about MuJoCo C's
+    subtree centre of mass (:class:`CComFrame`), which after a mass change is not MJX's.
+    The contact cost is reported as ``reward_contact``; Gymnasium v4 writes it over
+    ``info["reward_ctrl"]`` instead (a v4 quirk not copied: the reward itself is the same).
     """
 
     env_name = "ant"
@@ -358,17 +368,39 @@ class Ant(LocomotionEnv):
     frame_skip = 5
     obs_size = 27
     ctrl_cost_weight = 0.5
+    contact_cost_weight = 5e-4
+    contact_force_range = (-1.0, 1.0)
     healthy_reward = 1.0
     healthy_z_range = (0.2, 1.0)
     reset_noise_scale = 0.1
     metric_names = ("reward_forward", "reward_ctrl", "reward_survive", "x_position",
                     "y_position", "distance_from_origin", "x_velocity", "y_velocity")
 
+    def __init__(self, uset: UncertaintySet, *, use_contact_forces: bool = False, **kwargs):
+        self.use_contact_forces = bool(use_contact_forces)
+        super().__init__(uset, **kwargs)
+        if self.use_contact_forces:
+            self.obs_size = 27 + 6 * int(self.sys.nbody)  # 111
+            self.metric_names = Ant.metric_names + ("reward_contact",)
+
+    def _setup(self, mj_model):
+        self._com_frame = CComFrame(mj_model)
+
+    def _post_step(self, sys, data):
+        return mjx.rne_postconstraint(sys, data) if self.use_contact_forces else data
+
+    def _contact_forces(self, sys, data):
+        _, _, cfrc_ext = self._com_frame.quantities(sys, data)
+        return jnp.clip(cfrc_ext, *self.contact_force_range)
+
     def _reset_qpos_qvel(self, rng_q, rng_v):
         return self._uniform_normal_noise(rng_q, rng_v, self.reset_noise_scale)
 
     def _get_obs(self, sys, data):
-        return jnp.concatenate([data.qpos[2:], data.qvel])
+        parts = [data.qpos[2:], data.qvel]
+        if self.use_contact_forces:
+            parts.append(self._contact_forces(sys, data).ravel())
+        return jnp.concatenate(parts)
 
     def _reward(self, sys, data0, data, action):
         xy0, xy1 = data0.xpos[1, :2], data.xpos[1, :2]
@@ -384,7 +416,12 @@ class Ant(LocomotionEnv):
                        x_position=xy1[0], y_position=xy1[1],
                        distance_from_origin=jnp.linalg.norm(xy1), x_velocity=xy_velocity[0],
                        y_velocity=xy_velocity[1])
-        return forward + healthy - ctrl_cost, 1.0 - is_healthy.astype(jnp.float32), metrics
+        reward = forward + healthy - ctrl_cost
+        if self.use_contact_forces:
+            contact_cost = self.contact_cost_weight * jnp.sum(jnp.square(self._contact_forces(sys, data)))
+            metrics["reward_contact"] = -contact_cost
+            reward = reward - contact_cost
+        return reward, 1.0 - is_healthy.astype(jnp.float32), metrics
 
 
 class HumanoidStandup(LocomotionEnv):

@@ -33,7 +33,13 @@ SOLVER_DEFAULTS: dict[str, dict[str, int]] = {
     "humanoidstandup": dict(solver_iterations=16, ls_iterations=8),
 }
 
-_OVERRIDES = ("solver_iterations", "ls_iterations", "solver", "episode_length")
+_OVERRIDES = ("solver_iterations", "ls_iterations", "solver", "episode_length", "use_contact_forces")
+
+
+def contact_forces_default(name: str) -> bool:
+    """Ant's ``use_contact_forces`` when not given: on for the robust sets ant1..3 (M2TD3 ran
+    gym's Ant-v2, whose observation and reward have them), off for ``ant`` (v4's default)."""
+    return uncertainty_set(name).env == "ant" and name != "ant"
 
 
 def _check_overrides(overrides: dict) -> None:
@@ -49,7 +55,11 @@ def _make_locomotion(name: str, **overrides):
     assert set(ENV_CLASSES) == set(ENV_NAMES) == set(SOLVER_DEFAULTS)
     uset = uncertainty_set(name)
     _check_overrides(overrides)
+    if "use_contact_forces" in overrides and uset.env != "ant":
+        raise TypeError(f"use_contact_forces applies to Ant only (ant, ant1..3), not {name!r}")
     kwargs = {**SOLVER_DEFAULTS[uset.env], **overrides}
+    if uset.env == "ant":
+        kwargs.setdefault("use_contact_forces", contact_forces_default(name))
     return ENV_CLASSES[uset.env](uset, **kwargs)
 
 
@@ -73,7 +83,8 @@ def make(name: str, **overrides):
 
     Overrides: ``solver_iterations``, ``ls_iterations`` (written into the MuJoCo model's
     options before conversion; ``None`` keeps the XML's), ``solver`` (``"newton"`` or
-    ``"cg"``) and ``episode_length`` (default 1000; the toy's 50).
+    ``"cg"``), ``episode_length`` (default 1000; the toy's 50) and, for Ant only,
+    ``use_contact_forces`` (default :func:`contact_forces_default`: on for ant1..3, off for ``ant``).
     """
     if name not in REGISTRY:
         uncertainty_set(name)  # raises UnknownNameError listing the valid names
