@@ -414,31 +414,34 @@ def _truncate_jsonl(path: Path, step: int) -> None:
     write_text_atomic(path, "".join(l + "\n" for l in keep))
 
 
+@dataclasses.dataclass
+class ResumeArgs:
+    """What ``resume=FOLDER`` takes beside the folder: the rest is the run's saved config."""
+
+    resume: Optional[str] = None
+    progress: Optional[bool] = None  # None: the saved value
+    tensorboard: Optional[bool] = None
+    # sharding: where it runs, not what; the saved placement is process 0's, a resume gives its own
+    devices: str = "all"
+    coordinator: Optional[str] = None
+    num_processes: Optional[int] = None
+    process_id: Optional[int] = None
+
+
 def _resume_config(argv: list[str]) -> tuple[Config, Path]:
-    folder = None
-    rest = []
-    for a in argv:
-        if a.startswith("resume="):
-            folder = a.split("=", 1)[1]
-        else:
-            rest.append(a)
-    placement = {"devices", "coordinator", "num_processes", "process_id"}  # sharding: where it runs, not what
-    allowed = {"progress", "tensorboard"} | placement
-    bad = [a for a in rest if a.split("=", 1)[0] not in allowed]
+    allowed = sorted(f.name for f in dataclasses.fields(ResumeArgs) if f.name != "resume")
+    bad = [a for a in argv if a.split("=", 1)[0] not in allowed and not a.startswith("resume=")]
     if bad:
-        raise ConfigError(f"resume= takes the run's saved config; only {sorted(allowed)} may be given with it, got {bad}")
-    p = Path(folder or "")
-    if not folder or not RunFolder(p).is_run_folder():
-        raise ConfigError(f"resume={folder!r}: not a run folder (no config.json in it)")
+        raise ConfigError(f"resume= takes the run's saved config; only {allowed} may be given with it, got {bad}")
+    a: ResumeArgs = config_lib.parse_dotlist(argv, ResumeArgs, example="resume=runs/FOLDER devices=1")
+    p = Path(a.resume or "")
+    if not a.resume or not RunFolder(p).is_run_folder():
+        raise ConfigError(f"resume={a.resume!r}: not a run folder (no config.json in it)")
     d = RunFolder(p).read_config()
-    for k in placement:  # sharding: the saved placement is process 0's; a resume gives its own
-        d[k] = "all" if k == "devices" else None
-    for a in rest:
-        k, v = a.split("=", 1)
-        if k in placement:
-            d[k] = v if k in ("devices", "coordinator") else (None if v.lower() in ("null", "none", "") else int(v))
-            continue
-        d[k] = v.lower() in ("1", "true", "yes")
+    d.update(devices=a.devices, coordinator=a.coordinator, num_processes=a.num_processes, process_id=a.process_id)
+    for k in ("progress", "tensorboard"):
+        if getattr(a, k) is not None:
+            d[k] = getattr(a, k)
     d["resume"] = str(p)
     return config_lib.from_dict(d), p
 

@@ -37,6 +37,22 @@ def test_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, args, needle):
     assert not out.exists()
 
 
+def test_resume_takes_only_placement_and_output_keys(tmp_path):
+    from expectjax.config import ConfigError
+
+    for argv, needle in [([f"resume={tmp_path}", "seeds=3"], r"only \['coordinator', 'devices'"),
+                         ([f"resume={tmp_path}", "num_processes=two"], "num_processes"),
+                         ([f"resume={tmp_path}", "progress=maybe"], "progress"),
+                         ([f"resume={tmp_path}"], "not a run folder")]:
+        with pytest.raises(ConfigError, match=needle):
+            run._resume_config(argv)
+    (tmp_path / "config.json").write_text(json.dumps({"env": "pointmass", "progress": True, "devices": "3"}))
+    c, folder = run._resume_config([f"resume={tmp_path}", "progress=false", "devices=1"])
+    assert folder == tmp_path and c.resume == str(tmp_path) and c.progress is False and c.devices == "1"
+    c, _ = run._resume_config([f"resume={tmp_path}"])
+    assert c.progress is True and c.devices == "all"  # saved output keys kept, the saved placement not
+
+
 def test_existing_folder_needs_overwrite(tmp_path, capsys):
     (tmp_path / "keep.txt").write_text("x")
     assert run.main(TINY + [f"out={tmp_path}"]) == 2
