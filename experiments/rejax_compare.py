@@ -169,8 +169,9 @@ def main(argv=None) -> int:
     rows = []
 
     def save():
-        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.out).write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+        from expectjax.io import write_json_atomic
+
+        write_json_atomic(a.out, {"meta": meta, "rows": rows})
 
     if a.precompile:
         pre, wall = precompile.run_workers(__file__, argv, len(specs), a.precompile)

@@ -106,6 +106,8 @@ def main(argv=None) -> int:
     import expectjax  # noqa: F401  (first: it may add an XLA flag before jax starts)
     import jax
 
+    from expectjax.io import write_text_atomic
+
     runs = [int(x) for x in a.runs.split(",")]
     hidden = [int(x) for x in a.hidden.split(",")]
     if a.quick:
@@ -120,7 +122,7 @@ def main(argv=None) -> int:
         for v in variants:
             row = {"variant": v, "label": a.label, **probe(a.env, R, hidden, _parse_variant(v), a.repeats)}
             rows.append(row)
-            out.write_text(json.dumps({**meta, "rows": rows}, indent=1))  # a cut run keeps what it measured
+            write_text_atomic(out, json.dumps({**meta, "rows": rows}, indent=1))  # a cut run keeps what it measured
             print(f"R={R:4d} {v:32s} compile {row['compile_s']:6.1f} s  {row['ms_per_grad_step']:.4f} ms/grad step "
                   f"({row['grad_steps_per_s_total']:,.0f} /s total)", flush=True)
     print(f"\n{meta['device']}  jax {meta['jax']}  {a.label}")
