@@ -159,6 +159,9 @@ def test_checkpoint_of_another_layout_is_refused_naming_the_fields(tmp_path):
     swapped = {"b": old.b, "w": old.w, "key": old.key}  # same leaves, other structure
     with pytest.raises(CheckpointLayoutError, match=r"missing fields \['b'\], \['key'\], \['w'\]"):
         ck.restore_latest(jax.eval_shape(lambda: swapped))
+    shutil.rmtree(tmp_path / "c" / "5" / "layout")  # a step without its layout record: not guessed at
+    with pytest.raises(CheckpointLayoutError, match="no layout record"):
+        ck.restore_latest(jax.eval_shape(lambda: old))
     ck.close()
 
 
