@@ -35,6 +35,20 @@ Choices worth knowing:
   (mean_k R_k), or the highest nominal mean where there is no grid. ``auto_eval=best_weight``
   evaluates only the head the bandit weights most at the end of training (what ``head`` in the
   run's parameters file names).
+
+Value-estimation bias (``make_evaluator(..., value_fn=value_fn(trainer), gamma=...)``; eval.json's
+``value_bias``, evals.jsonl's too): along the same deterministic episodes, the critic's
+Q(s_t, mu(s_t)) against the discounted return that actually followed,
+G_t = sum_{k >= t} gamma^(k - t) r_k, averaged over the visited states (the TD3 paper's
+overestimation measure). It is accumulated inside the rollout, without storing the episode:
+sum_t G_t = sum_k r_k E_k with the trace E_k = gamma E_{k-1} + [state k counted]. A state is
+counted unless its episode was cut by the time limit (or the ``episode_length`` cap) within the
+discount horizon H (gamma^H <= VALUE_TAIL, 459 steps at gamma = 0.99): there G_t lacks the part
+Q estimates beyond the cut; states of episodes that terminated are all counted (nothing
+follows a termination). Q is critic 0 (TD3's Q1, the critic the actor maximises) and ``q_min``
+the minimum over critics (twin TD3's target; the same with one critic); AutoExpectRL's is the
+critic head of the evaluated head (the reported one under ``auto_eval``). Initial states: ``q0``
+against ``g0`` = G_0.
 """
 
 from __future__ import annotations
@@ -86,6 +100,8 @@ CPU_MEMORY_BYTES = 1 << 30  # default budget of the live slot data on a CPU (or 
 DEVICE_MEMORY_FRACTION = 0.25  # on an accelerator: this fraction of its memory (replay buffers may live there)
 SLOT_BYTES_FACTOR = 8  # estimated peak bytes of one slot / bytes of its carried env state
 MAX_DEFAULT_CHUNK = 4096  # slots per policy; beyond this the progress bar stalls for little gain
+VALUE_TAIL = 0.01  # value diagnostic: a state counts if the cut-off tail's discount weight is at most this
+VALUE_STATS = ("q_sum", "q_min_sum", "g_sum", "n_states", "q0", "q_min0", "g0", "terminated")  # per slot
 
 
 # ---------------------------------------------------------------------------------- pure core
@@ -97,6 +113,28 @@ def policy_fn(trainer) -> Callable:
         return trainer.scale_action(trainer.act(params, obs, head))
 
     return act
+
+
+def value_fn(trainer) -> Callable:
+    """``(critic_params, actor_params, obs, head) -> (q_first, q_min)``: the critics' values of
+    the deterministic action of ``head`` at ``obs`` (one observation): critic 0 (TD3's Q1) and
+    the minimum over critics, both of the critic head ``head``."""
+    from expectjax import networks
+
+    def q(critic_params, actor_params, obs, head):
+        a = trainer.act(actor_params, obs, head)  # (A,) in [-1, 1], the critic's action space
+        qs = networks.apply_critics(trainer.critic, critic_params, obs, a)  # (C, H)
+        qh = jnp.take(qs, head, axis=-1)  # (C,)
+        return qh[0], jnp.min(qh)
+
+    return q
+
+
+def value_horizon(gamma: float, tol: float = VALUE_TAIL) -> Optional[int]:
+    """The smallest H with gamma^H <= tol (None for gamma = 1: no finite horizon)."""
+    if gamma >= 1.0:
+        return None
+    return int(np.ceil(np.log(tol) / np.log(gamma)))
 
 
 def episode_keys(key: jax.Array, episodes: int) -> jax.Array:
@@ -137,6 +175,9 @@ class Evaluator:
     rollout_runs: Callable
     jit_rollout: Callable  # jax.jit(rollout): one compile per chunk shape, reused across calls
     jit_rollout_runs: Callable
+    # with a value_fn: params are (actor, critic) and every output is (returns, stats) where stats
+    # has VALUE_STATS on an axis before the slots: ([R,] F, S) per chunk, ([R,] F, K, E) in the end
+    with_value: bool = False
 
     def returns(self, params, head, omegas, key, *, episodes: int, chunk_size: int):
         return self._returns(self.rollout, params, head, omegas, key, episodes, chunk_size, axis=0)
@@ -147,22 +188,33 @@ class Evaluator:
     @staticmethod
     def _returns(fn, params, head, omegas, key, episodes, chunk_size, axis):
         om, ks, n = slot_layout(omegas, episodes, key, chunk_size)
-        out = jax.lax.map(lambda x: fn(params, head, x[0], x[1]), (om, ks))  # (n_chunks, [R,] C)
-        out = jnp.moveaxis(out, 0, axis)  # ([R,] n_chunks, C)
-        out = out.reshape(out.shape[:axis] + (-1,))[..., :n]
-        return out.reshape(out.shape[:-1] + (omegas.shape[0], episodes))
+        outs = jax.lax.map(lambda x: fn(params, head, x[0], x[1]), (om, ks))  # (n_chunks, [R,] [F,] C)
+
+        def lay(out, ax):
+            out = jnp.moveaxis(out, 0, ax)  # ([R,] [F,] n_chunks, C)
+            out = out.reshape(out.shape[:ax] + (-1,))[..., :n]
+            return out.reshape(out.shape[:-1] + (omegas.shape[0], episodes))
+
+        if isinstance(outs, tuple):  # (returns, value stats): the stats carry one more axis
+            return lay(outs[0], axis), lay(outs[1], axis + 1)
+        return lay(outs, axis)
 
 
-def make_evaluator(env, act_fn: Callable, episode_length: Optional[int] = None) -> Evaluator:
+def make_evaluator(env, act_fn: Callable, episode_length: Optional[int] = None, value_fn: Optional[Callable] = None,
+                   gamma: float = 0.99) -> Evaluator:
     """Evaluation functions for ``env`` and ``act_fn(params, obs, head) -> env action``.
 
     ``episode_length`` caps the steps per episode (default: the env's own time limit); a
-    shorter cap is for cheap smoke tests, not for reported numbers.
+    shorter cap is for cheap smoke tests, not for reported numbers. ``value_fn``
+    (:func:`value_fn`) adds the value-estimation diagnostic at discount ``gamma`` (module
+    docstring): params become ``(actor_params, critic_params)`` and outputs ``(returns, stats)``.
     """
     T = int(env.episode_length if episode_length is None else episode_length)
     if T < 1:
         raise ValueError(f"episode_length must be >= 1; got {T}")
     act_slots = jax.vmap(act_fn, in_axes=(None, 0, None))
+    if value_fn is not None:
+        return _value_evaluator(env, act_slots, act_fn, value_fn, T, float(gamma))
 
     def rollout(params, head, omegas, keys):
         state = jax.vmap(env.reset)(keys, omegas)
@@ -186,6 +238,87 @@ def make_evaluator(env, act_fn: Callable, episode_length: Optional[int] = None) 
     rollout_runs = jax.vmap(rollout, in_axes=(0, 0, None, None))
     return Evaluator(env=env, act_fn=act_fn, episode_length=T, rollout=rollout, rollout_runs=rollout_runs,
                      jit_rollout=jax.jit(rollout), jit_rollout_runs=jax.jit(rollout_runs))
+
+
+def _value_evaluator(env, act_slots, act_fn, value_fn, T: int, gamma: float) -> Evaluator:
+    """make_evaluator with the value diagnostic: the same episodes (the same returns) plus
+    VALUE_STATS per slot, accumulated in the loop's carry."""
+    H = value_horizon(gamma)
+    t_cut = 0 if H is None else max(T - H, 0)  # states t < t_cut count even if the episode is cut at T
+    q_slots = jax.vmap(value_fn, in_axes=(None, None, 0, None))
+
+    def rollout(params, head, omegas, keys):
+        actor_p, critic_p = params
+        state = jax.vmap(env.reset)(keys, omegas)
+        n = omegas.shape[0]
+        z = jnp.zeros((n,), jnp.float32)
+
+        def cond(carry):
+            t, _, _, alive, _ = carry
+            return (t < T) & jnp.any(alive)
+
+        def body(carry):
+            t, state, ret, alive, acc = carry
+            q1, qm = q_slots(critic_p, actor_p, state.obs, head)
+            nxt = jax.vmap(env.step)(state, act_slots(actor_p, state.obs, head))
+            r = jnp.where(alive, nxt.reward, 0.0)  # where, not *: a NaN reward must not leak
+            early = t < t_cut
+            ce, cl = alive & early, alive & ~early  # counted whatever happens / only if it terminates
+            e_e = gamma * acc["e_e"] + ce
+            e_l = gamma * acc["e_l"] + cl
+            first = t == 0
+            acc = {
+                "e_e": e_e, "e_l": e_l,
+                "g_e": acc["g_e"] + r * e_e, "g_l": acc["g_l"] + r * e_l,
+                "q_e": acc["q_e"] + jnp.where(ce, q1, 0.0), "q_l": acc["q_l"] + jnp.where(cl, q1, 0.0),
+                "m_e": acc["m_e"] + jnp.where(ce, qm, 0.0), "m_l": acc["m_l"] + jnp.where(cl, qm, 0.0),
+                "n_e": acc["n_e"] + ce, "n_l": acc["n_l"] + cl,
+                "q0": jnp.where(first, q1, acc["q0"]), "m0": jnp.where(first, qm, acc["m0"]),
+                "g0": acc["g0"] + acc["disc"] * r, "disc": acc["disc"] * gamma,
+                "term": acc["term"] | (alive & (nxt.done != 0) & (nxt.info["truncation"] == 0)),
+            }
+            state = tree_where(alive, nxt, state)
+            alive = alive & (nxt.done == 0)
+            return t + 1, state, ret + r, alive, acc
+
+        acc = {k: z for k in ("e_e", "e_l", "g_e", "g_l", "q_e", "q_l", "m_e", "m_l", "n_e", "n_l", "q0", "m0", "g0")}
+        acc.update(disc=jnp.ones((n,), jnp.float32), term=jnp.zeros((n,), bool))
+        carry = (jnp.zeros((), jnp.int32), state, z, jnp.ones((n,), bool), acc)
+        _, _, ret, _, a = jax.lax.while_loop(cond, body, carry)
+        late = a["term"].astype(jnp.float32)  # the late states count where nothing was cut
+        stats = jnp.stack([a["q_e"] + late * a["q_l"], a["m_e"] + late * a["m_l"], a["g_e"] + late * a["g_l"],
+                           a["n_e"] + late * a["n_l"], a["q0"], a["m0"], a["g0"], late])  # (F, S)
+        return ret, stats
+
+    rollout_runs = jax.vmap(rollout, in_axes=(0, 0, None, None))
+    return Evaluator(env=env, act_fn=act_fn, episode_length=T, rollout=rollout, rollout_runs=rollout_runs,
+                     jit_rollout=jax.jit(rollout), jit_rollout_runs=jax.jit(rollout_runs), with_value=True)
+
+
+def critic_label(algo: str) -> str:
+    """Which critic the diagnostic's Q is, by algo (eval.json's value_bias.critic)."""
+    return {"td3": "Q1 (critic 0, the one the actor maximises); q_min: the minimum of the twin critics",
+            "auto": "the critic head of the evaluated (acting) head"}.get(algo, "the one critic")
+
+
+def summarize_value(stats, gamma: float, episode_length: int, algo: str = "") -> dict:
+    """The diagnostic of one policy at one omega from its per-episode VALUE_STATS ``(F, E)``:
+    Q and G averaged over every counted state of the episodes (pooled), their difference, and
+    the initial states' Q0 and G0 (mean over episodes)."""
+    s = dict(zip(VALUE_STATS, np.asarray(stats, np.float64)))
+    n = float(s["n_states"].sum())
+    q = s["q_sum"].sum() / n if n else np.nan
+    qm = s["q_min_sum"].sum() / n if n else np.nan
+    g = s["g_sum"].sum() / n if n else np.nan
+    H = value_horizon(gamma)
+    return {
+        "critic": critic_label(algo), "gamma": gamma, "horizon": H, "episode_length": int(episode_length),
+        "n_states": int(n), "terminated_fraction": _num(s["terminated"].mean()),
+        "q": _num(q), "q_min": _num(qm), "g": _num(g), "bias": _num(q - g), "bias_min": _num(qm - g),
+        "rel_bias": _num((q - g) / abs(g)) if n and abs(g) > 1e-8 else None,
+        "q0": _num(s["q0"].mean()), "q_min0": _num(s["q_min0"].mean()), "g0": _num(s["g0"].mean()),
+        "bias0": _num(s["q0"].mean() - s["g0"].mean()),
+    }
 
 
 def bytes_per_slot(env) -> int:
@@ -296,9 +429,13 @@ def run_slots(ev: Evaluator, params, head, omegas, key, *, episodes: int, chunk_
     outs = []
     for i in tqdm(range(om.shape[0]), desc=desc, unit="chunk", disable=not progress, dynamic_ncols=True):
         r = fn(params, head, om[i], ks[i])
-        outs.append(np.asarray(r if mesh is None else sharding.to_host(r)))
-    out = np.concatenate(outs, axis=-1)[..., :n]
-    return out.reshape(out.shape[:-1] + (omegas.shape[0], episodes)), int(chunk_size)
+        outs.append(jax.tree_util.tree_map(np.asarray, r if mesh is None else sharding.to_host(r)))
+
+    def lay(*xs):  # slots are the last axis of every output (returns; value stats: ([R,] F, S))
+        out = np.concatenate(xs, axis=-1)[..., :n]
+        return out.reshape(out.shape[:-1] + (omegas.shape[0], episodes))
+
+    return jax.tree_util.tree_map(lay, *outs), int(chunk_size)
 
 
 def evaluate_grid(ev: Evaluator, params, head, *, points_per_dim: int = 10, episodes: int = 30, key=None,
@@ -341,7 +478,8 @@ def grid_and_reference(ev: Evaluator, params, head, *, points_per_dim: int, epis
     points = ref[:0] if nominal_only or D == 0 else np.asarray(uset.grid(points_per_dim), np.float32).reshape(-1, D)
     returns, chunk = run_slots(ev, params, head, np.concatenate([points, ref], axis=0), key, episodes=episodes,
                                chunk_size=chunk_size, memory_bytes=memory_bytes, progress=progress, desc=desc, mesh=mesh)
-    return points, returns[..., :-1, :], returns[..., -1, :], chunk
+    grid = jax.tree_util.tree_map(lambda x: x[..., :-1, :], returns)  # with_value: (returns, stats) each
+    return points, grid, jax.tree_util.tree_map(lambda x: x[..., -1, :], returns), chunk
 
 
 # ------------------------------------------------------------------------------ impure shell
@@ -420,6 +558,7 @@ class LoadedRuns:
     runs: list  # runs.json rows
     actor: Any  # actor params stacked on a leading run axis
     head: np.ndarray  # (R,) int32
+    critic: Any = None  # critic params stacked on a leading run axis (None: no value diagnostic)
 
 
 def load_run_folder(folder) -> LoadedRuns:
@@ -435,14 +574,17 @@ def load_run_folder(folder) -> LoadedRuns:
     runs = rf.read_runs()
     env = make_env(config)
     trainer = make_train(config, env)
-    actors, heads = [], []
+    actors, critics, heads = [], [], []
     for r in runs:
         blob = rf.params(r["index"], r["name"]).read_bytes()
         d = serialization.msgpack_restore(blob)
         actors.append(d["actor"])
+        critics.append(d["critic"])
         heads.append(int(np.asarray(d["head"])))
-    actor = jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *actors)
-    return LoadedRuns(config, env, trainer, runs, actor, np.asarray(heads, np.int32))
+    stack = lambda *xs: np.stack([np.asarray(x) for x in xs])  # noqa: E731
+    actor = jax.tree_util.tree_map(stack, *actors)
+    critic = jax.tree_util.tree_map(stack, *critics)
+    return LoadedRuns(config, env, trainer, runs, actor, np.asarray(heads, np.int32), critic)
 
 
 def _set_dim(uset: UncertaintySetLike) -> int:
@@ -494,22 +636,33 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
     if D == 0 and progress:
         print(f"expectjax.evaluate: env {loaded.config.env!r} has no uncertainty set: nominal evaluation only",
               file=sys.stderr)
-    ev = evaluator if evaluator is not None and episode_length is None else \
-        make_evaluator(env, policy_fn(loaded.trainer), episode_length)
+    gamma = float(loaded.config.gamma)
+    value = loaded.critic is not None  # the value-estimation diagnostic (module docstring)
+    if evaluator is not None and episode_length is None and evaluator.with_value == value:
+        ev = evaluator
+    else:
+        ev = make_evaluator(env, policy_fn(loaded.trainer), episode_length,
+                            value_fn=value_fn(loaded.trainer) if value else None, gamma=gamma)
     R = len(loaded.runs)
     H = len(loaded.config.arms) if loaded.config.algo == "auto" and auto_eval == "best_return" else 1
-    actor, head = loaded.actor, loaded.head
+    actor, head, critic = loaded.actor, loaded.head, loaded.critic
     if H > 1:  # every head of every run as a policy of its own: run-major, R * H policies
-        actor = jax.tree_util.tree_map(lambda x: np.repeat(np.asarray(x), H, axis=0), actor)
+        rep = lambda t: jax.tree_util.tree_map(lambda x: np.repeat(np.asarray(x), H, axis=0), t)  # noqa: E731
+        actor, critic = rep(actor), (rep(critic) if value else None)
         head = np.tile(np.arange(H, dtype=np.int32), R)
     points, grid_ret, nom_ret, chunk_used = grid_and_reference(  # (K, D), (R*H, K, E), (R*H, E)
-        ev, actor, head, points_per_dim=grid, episodes=episodes, key=jax.random.key(seed),
-        nominal_only=nominal_only, chunk_size=chunk, memory_bytes=None if memory_mb is None else memory_mb << 20,
-        progress=progress, desc=f"eval {loaded.config.env}", mesh=mesh)
+        ev, (actor, critic) if value else actor, head, points_per_dim=grid, episodes=episodes,
+        key=jax.random.key(seed), nominal_only=nominal_only, chunk_size=chunk,
+        memory_bytes=None if memory_mb is None else memory_mb << 20, progress=progress,
+        desc=f"eval {loaded.config.env}", mesh=mesh)
+    if value:  # VALUE_STATS at the reference: (R*H, F, E)
+        (grid_ret, _), (nom_ret, nom_stats) = grid_ret, nom_ret
     per_head = None
     if H > 1:
         grid_ret, nom_ret, per_head, best = _best_heads(grid_ret, nom_ret, R, H, nominal_only, loaded.config.arms)
         chosen = best
+        if value:  # the diagnostic of the head that is reported
+            nom_stats = np.asarray(nom_stats).reshape((R, H) + np.shape(nom_stats)[1:])[np.arange(R), best]
     else:
         chosen = loaded.head
     s = summarize(grid_ret) if not nominal_only else None
@@ -518,6 +671,8 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
         row = {"index": r["index"], "seed": r["seed"], "alpha": r.get("alpha"), "name": r["name"],
                "head": int(chosen[i]),
                "nominal": {"mean": _num(nom_ret[i].mean()), "std": _num(nom_ret[i].std()), "episodes": episodes}}
+        if value:
+            row["value_bias"] = summarize_value(nom_stats[i], gamma, ev.episode_length, loaded.config.algo)
         if s is not None:
             row.update({
                 "worst": _num(s["worst"][i]),
@@ -548,7 +703,11 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
                  "episode_length": ev.episode_length, "points": int(points.shape[0]),
                  "compile_cache": compile_cache.stats(),
                  "protocol": "R_k = mean return over episodes at grid point k; worst = min_k R_k; average = mean_k R_k; "
-                             "deterministic policy; episode e uses reset key split(key(seed), episodes)[e] at every point"},
+                             "deterministic policy; episode e uses reset key split(key(seed), episodes)[e] at every point",
+                 **({"value_bias": "at the reference omega: the critic's Q(s, mu(s)) averaged over the evaluation "
+                                   "episodes' states against the discounted return G that followed them (states cut "
+                                   "by the time limit within the discount horizon left out); q0 / g0 at the initial "
+                                   "states"} if value else {})},
         "points": points.tolist(),
         "runs": out_runs,
         "wall_s": round(time.time() - t0, 2),

@@ -11,7 +11,12 @@ when ``path`` is given. Inputs are plain numbers, so notebooks can call these on
 * :func:`learning_curves` - training return against env steps (mean and standard error over
   seeds), with :func:`curves_from_metrics` to read them from ``metrics.jsonl`` rows;
 * :func:`perf_vs_alpha` - a score against the expectile level alpha, baselines as lines;
-* :func:`arm_probabilities` - AutoExpectRL's bandit distribution over training, one panel per run.
+* :func:`arm_probabilities` - AutoExpectRL's bandit distribution over training, one panel per run;
+* :func:`campaign_vs_alpha` - the reproduction campaign's score against alpha, the baselines as
+  bands, the paper's cells as points;
+* :func:`value_estimates` - the critic's estimate Q(s, mu(s)) against the discounted return that
+  followed, over training (the TD3 paper's overestimation figure), with
+  :func:`value_estimates_from_evals` to read them from evals.jsonl rows and eval.json.
 """
 
 from __future__ import annotations
@@ -32,6 +37,9 @@ __all__ = [
     "curves_from_metrics",
     "perf_vs_alpha",
     "arm_probabilities",
+    "campaign_vs_alpha",
+    "value_estimates",
+    "value_estimates_from_evals",
     "mean_se",
     "save",
 ]
@@ -238,6 +246,92 @@ def arm_probabilities(rows: Sequence[Mapping], runs: Sequence[Mapping], arms: Se
         ax.grid(alpha=0.3)
     if axes:
         axes[0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _finish(fig, path)
+
+
+def campaign_vs_alpha(alphas: Sequence[float], mean: Sequence[float], se: Sequence[float], *,
+                      bands: Optional[Mapping[str, tuple]] = None, paper: Optional[Mapping[str, tuple]] = None,
+                      title: str = "", ylabel: str = "return", path=None) -> Figure:
+    """ExpectRL's score per alpha (mean and standard error over seeds); ``bands[label] = (mean,
+    se)`` drawn across the figure (TD3, TD3 one critic, AutoExpectRL); ``paper[label] = (mean,
+    se)`` the paper's cells as points with error bars at the right of the alphas (their alpha
+    is not printed in the paper's table, so they are not placed on the alpha axis)."""
+    fig = Figure(figsize=(5.6, 3.6))
+    ax = fig.add_subplot()
+    a = np.asarray(alphas, float)
+    ax.errorbar(a, np.asarray(mean, float), yerr=np.asarray(se, float), marker="o", capsize=3, color="C0",
+                label="ExpectRL (ours)")
+    for j, (label, (m, s)) in enumerate((bands or {}).items()):
+        color = f"C{j + 1}"
+        ax.axhline(m, ls="--", lw=1, color=color, label=f"{label} (ours)")
+        if s is not None and np.isfinite(s) and s > 0:
+            ax.axhspan(m - s, m + s, color=color, alpha=0.15, lw=0)
+    step = (a.max() - a.min()) / max(len(a) - 1, 1) if len(a) > 1 else 0.1
+    x0 = a.max() + step
+    for j, (label, (m, s)) in enumerate((paper or {}).items()):
+        ax.errorbar([x0 + j * step * 0.35], [m], yerr=[s], marker="s", ms=5, capsize=3, ls="none",
+                    color=f"C{j + 4}", label=label)
+    ax.set_xlabel(r"expectile $\alpha$ (ExpectRL); squares: the paper's cells")
+    ax.set_xticks(a)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    return _finish(fig, path)
+
+
+def value_estimates_from_evals(rows: Sequence[Mapping], final: Optional[Mapping] = None, final_step: Optional[int] = None,
+                               *, group=None) -> dict[str, tuple]:
+    """``{label: (steps, q mean, q se, g mean, g se)}`` over seeds, from evals.jsonl rows with a
+    ``value_bias`` entry, plus ``final`` (an eval.json dict) as the point at ``final_step``.
+    ``group(row) -> label`` as in :func:`curves_from_metrics`."""
+    if group is None:
+        group = lambda r: "all" if r.get("alpha") is None else f"alpha={r['alpha']:g}"  # noqa: E731
+    pts: dict[str, dict[int, list]] = {}
+    rows = [r for r in rows if r.get("value_bias")]
+    if final is not None and final_step is not None:
+        rows = rows + [{"step": final_step, "alpha": r.get("alpha"), "value_bias": r["value_bias"]}
+                       for r in final.get("runs", []) if r.get("value_bias")]
+    for r in rows:
+        vb = r["value_bias"]
+        if vb.get("q") is None or vb.get("g") is None:
+            continue
+        pts.setdefault(group(r), {}).setdefault(int(r["step"]), []).append((vb["q"], vb["g"]))
+    out = {}
+    for label, by_step in pts.items():
+        xs = np.array(sorted(by_step))
+        q = [mean_se([v[0] for v in by_step[x]]) for x in xs]
+        g = [mean_se([v[1] for v in by_step[x]]) for x in xs]
+        out[label] = (xs, np.array([m for m, _ in q]), np.array([s for _, s in q]),
+                      np.array([m for m, _ in g]), np.array([s for _, s in g]))
+    return out
+
+
+def value_estimates(series: Mapping[str, tuple], *, title: str = "", path=None) -> Figure:
+    """Left: the critic's average estimate Q(s, mu(s)) (solid) and the discounted return that
+    followed (dashed), over training, one colour per method; right: their difference (the bias).
+    ``series[label] = (steps, q mean, q se, g mean, g se)``."""
+    fig = Figure(figsize=(10, 3.6), layout="constrained")
+    ax, bx = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    for i, (label, (x, qm, qs, gm, gs)) in enumerate(series.items()):
+        color = f"C{i}"
+        x = np.asarray(x, float)
+        ax.plot(x, qm, color=color, marker="o", ms=3, label=f"{label}: Q")
+        ax.fill_between(x, np.asarray(qm) - qs, np.asarray(qm) + qs, color=color, alpha=0.15, lw=0)
+        ax.plot(x, gm, color=color, ls="--", marker="x", ms=3, label=f"{label}: return")
+        bx.plot(x, np.asarray(qm) - np.asarray(gm), color=color, marker="o", ms=3, label=label)
+    for a in (ax, bx):
+        _steps_axis(a)
+        a.grid(alpha=0.3)
+    ax.set_ylabel("value (discounted)")
+    ax.set_title("critic estimate (solid) vs discounted return (dashed)", fontsize=9)
+    bx.axhline(0.0, color="k", lw=0.8)
+    bx.set_ylabel("Q - return (> 0: overestimation)")
+    bx.set_title("value-estimation bias", fontsize=9)
+    ax.legend(fontsize=6, ncol=2)
+    bx.legend(fontsize=7)
     if title:
         fig.suptitle(title, fontsize=10)
     return _finish(fig, path)

@@ -10,6 +10,10 @@ output folder per invocation (file names: :class:`expectjax.layout.RunFolder`):
     tb/                TensorBoard event files (tensorboard=true)
     params/run*.msgpack  final actor and critic parameters per run (flax msgpack)
     summary.json       wall time, steps/s, final returns
+
+SIGTERM stops a run cleanly: the chunk in flight finishes, its state is checkpointed, and the
+process exits with status 75 (``STOPPED_EXIT``); ``resume=FOLDER`` continues it bit-exactly.
+So a job killed by ``timeout`` or a scheduler's grace signal loses nothing but that signal's wait.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import dataclasses
 import json
 import os
 import shutil
+import signal
 import sys
 import time
 from datetime import datetime
@@ -106,6 +111,19 @@ def clear_run_folder(out: Path) -> None:
 
 def _finite_or_none(x: float) -> Optional[float]:
     return None if not np.isfinite(x) else float(x)
+
+
+STOPPED_EXIT = 75  # EX_TEMPFAIL: stopped on request at a chunk boundary, checkpointed; resume= continues
+
+
+class _StopFlag:
+    """Set by SIGTERM (or the test hook): the training loop stops at its next chunk boundary."""
+
+    requested = False
+
+    @classmethod
+    def handler(cls, signum, frame) -> None:  # noqa: ARG003
+        cls.requested = True
 
 
 def _bytes(tree) -> int:
@@ -270,6 +288,8 @@ class Session:
         t0, it_start = time.time(), self.it
         t_compiled = None
         kill_after = int(os.environ.get("EXPECTJAX_TEST_KILL_AFTER_CHUNKS", "0"))  # fault injection for tests
+        stop_after = int(os.environ.get("EXPECTJAX_TEST_STOP_AFTER_CHUNKS", "0"))  # a SIGTERM after N chunks, for tests
+        stopped = False
         bar = tqdm(total=total_iters * c.train_freq, initial=self.it * c.train_freq, unit="step", disable=not progress,
                    desc=f"{c.env} {c.algo}", dynamic_ncols=True)
         n_chunks = 0
@@ -310,6 +330,8 @@ class Session:
                     self.save_checkpoint()
                 if kill_after and n_chunks >= kill_after:
                     os.kill(os.getpid(), 9)
+                if stop_after and n_chunks >= stop_after:
+                    _StopFlag.requested = True
                 bar.update(n * c.train_freq)
                 elapsed = max(time.time() - t0, 1e-9)
                 bar.set_postfix(
@@ -317,6 +339,9 @@ class Session:
                      "return": f"{np.nanmean(last_return):.1f}" if np.isfinite(last_return).any() else "-"},
                     refresh=False,
                 )
+                if _StopFlag.requested and self.it < total_iters:
+                    stopped = True
+                    break
         bar.close()
         if writer is not None:
             writer.close()
@@ -333,14 +358,16 @@ class Session:
             "final_return": {s.name: _finite_or_none(last_return[s.index]) for s in specs},
             "memory_plan": self.memory_plan,
             "compile_cache": compile_cache.stats(),
+            **({"stopped_at_step": self.it * c.train_freq} if stopped else {}),
         }
 
     def evaluator(self):
         """The robust evaluator of this env and policy, built once (eval_every and eval=true)."""
         from expectjax import evaluate
 
-        if self._evaluator is None:
-            self._evaluator = evaluate.make_evaluator(self.env, evaluate.policy_fn(self.trainer))
+        if self._evaluator is None:  # with the value-estimation diagnostic (evaluate.py)
+            self._evaluator = evaluate.make_evaluator(self.env, evaluate.policy_fn(self.trainer),
+                                                      value_fn=evaluate.value_fn(self.trainer), gamma=self.c.gamma)
         return self._evaluator
 
     def evaluate_now(self, step: int) -> None:
@@ -354,14 +381,15 @@ class Session:
 
         # sharding: the real runs' policies on the host (every process takes part in the gather),
         # evaluated by process 0 with its slots split over its own devices
-        actor, heads = sharding.to_host((self.state.actor, jax.vmap(self.trainer.policy_head)(self.state)))
+        actor, critic, heads = sharding.to_host(
+            (self.state.actor, self.state.critic, jax.vmap(self.trainer.policy_head)(self.state)))
         if not self.is_main:
             return
-        actor, heads = jax.tree_util.tree_map(lambda x: np.asarray(x)[:len(self.specs)], (actor, heads))
+        actor, critic, heads = jax.tree_util.tree_map(lambda x: np.asarray(x)[:len(self.specs)], (actor, critic, heads))
         if not hasattr(self, "_eval_mesh"):
             self._eval_mesh = sharding.make_mesh(c.devices, local=True)
-        points, grid_ret, nom_ret, _ = evaluate.grid_and_reference(  # one program, one compile
-            self.evaluator(), actor, heads, points_per_dim=c.eval_grid, episodes=c.eval_episodes,
+        points, (grid_ret, _), (nom_ret, nom_stats), _ = evaluate.grid_and_reference(  # one program, one compile
+            self.evaluator(), (actor, critic), heads, points_per_dim=c.eval_grid, episodes=c.eval_episodes,
             key=jax.random.key(0), mesh=self._eval_mesh)
         nominal = nom_ret.mean(-1)
         grid = evaluate.summarize(grid_ret) if len(points) else None
@@ -370,7 +398,9 @@ class Session:
                 row = {"step": step, "run": s.index, "seed": s.seed, "alpha": s.alpha,
                        "nominal": _finite_or_none(nominal[s.index]),
                        "worst": None if grid is None else _finite_or_none(grid["worst"][s.index]),
-                       "average": None if grid is None else _finite_or_none(grid["average"][s.index])}
+                       "average": None if grid is None else _finite_or_none(grid["average"][s.index]),
+                       "value_bias": evaluate.summarize_value(nom_stats[s.index], c.gamma, self.evaluator().episode_length,
+                                                              c.algo)}
                 f.write(json.dumps(row) + "\n")
 
     def save_params(self) -> None:
@@ -384,7 +414,7 @@ class Session:
         if not self.is_main:
             return
         n = len(self.specs)
-        self._final = jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], (st[0], st[2]))
+        self._final = jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], (st[0], st[2], st[1]))  # actor, head, critic
         for s in self.specs:
             actor, critic, head = jax.tree_util.tree_map(lambda x: np.asarray(x[s.index]), st)
             blob = serialization.to_bytes({"actor": actor, "critic": critic, "head": head})
@@ -396,14 +426,21 @@ class Session:
         with the content ``python -m expectjax.evaluate run=FOLDER`` writes."""
         from expectjax import evaluate
 
-        actor, head = self._final
-        loaded = evaluate.LoadedRuns(self.c, self.env, self.trainer, run_rows(self.specs), actor, np.asarray(head, np.int32))
+        actor, head, critic = self._final
+        loaded = evaluate.LoadedRuns(self.c, self.env, self.trainer, run_rows(self.specs), actor, np.asarray(head, np.int32),
+                                     critic)
         return evaluate.evaluate_runs(loaded, self.out, self.c.eval_grid, self.c.eval_episodes,
                                       progress=self.c.progress, mesh=mesh, evaluator=self.evaluator())
 
     def close(self) -> None:
         if self.ckpt is not None:
             self.ckpt.close()
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
 
 
 def _truncate_jsonl(path: Path, step: int) -> None:
@@ -503,12 +540,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         write_json_atomic(session.folder.config, dataclasses.asdict(c))
         write_json_atomic(session.folder.runs, run_rows(session.specs))
     print(f"expectjax: {len(session.specs)} run(s) of {c.algo} on {c.env}{' with DR' if c.dr else ''} -> {out}", file=sys.stderr)
+    _StopFlag.requested = False
+    previous = signal.signal(signal.SIGTERM, _StopFlag.handler) if _main_thread() else None
     try:
         summary = session.train(progress=c.progress)
     except NonFiniteError as e:
         session.close()
         print(f"expectjax.run: error: {e}", file=sys.stderr)
         return 3
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+    if "stopped_at_step" in summary:  # SIGTERM: checkpointed at the chunk boundary, no params/summary
+        session.close()
+        print(f"expectjax: stopped at step {summary['stopped_at_step']} (SIGTERM), checkpointed; "
+              f"resume={out} continues it", file=sys.stderr)
+        return STOPPED_EXIT
     session.save_params()
     session.close()
     if not is_main:  # sharding: process 0 writes the summary and evaluates

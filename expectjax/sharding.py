@@ -256,6 +256,8 @@ def sharded_rollout(ev, mesh: Mesh, batched: bool) -> Callable:
     if k not in _ROLLOUTS:
         fn = ev.rollout_runs if batched else ev.rollout
         out = P(None, AXIS) if batched else P(AXIS)
+        if getattr(ev, "with_value", False):  # (returns, value stats ([R,] F, S))
+            out = (out, P(None, None, AXIS) if batched else P(None, AXIS))
         _ROLLOUTS[k] = (ev, jax.jit(shard_map(fn, mesh, in_specs=(P(), P(), P(AXIS), P(AXIS)), out_specs=out)))
     return _ROLLOUTS[k][1]
 

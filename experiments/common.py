@@ -65,12 +65,9 @@ def parse_args(argv: Sequence[str], schema) -> tuple[Any, list[str]]:
         own.append(a)
     args = parse_dotlist(own, schema, error=ArgError, example=example,
                          accepted_note=" and run.KEY=VALUE for the trainer")
-    if getattr(args, "seeds", 1) < 1:
-        raise ArgError("seeds must be >= 1")
-    if getattr(args, "grid", 2) < 2:
-        raise ArgError("grid must be >= 2")
-    if getattr(args, "episodes", 1) < 1:
-        raise ArgError("episodes must be >= 1")
+    for key, low in (("seeds", 1), ("grid", 2), ("episodes", 1)):  # None (a schema's "default"): not checked
+        if getattr(args, key, None) is not None and getattr(args, key) < low:
+            raise ArgError(f"{key} must be >= {low}")
     if getattr(args, "steps", None) is not None and args.steps < 1:
         raise ArgError("steps must be >= 1")
     return args, extra

@@ -84,6 +84,69 @@ def test_early_termination_stops_counting():
     np.testing.assert_allclose(capped[0, 0], sum(rewards[:3]), rtol=1e-5)
 
 
+def test_value_bias_equals_python_loop():
+    """The diagnostic's in-loop sums (Q over counted states, the discounted return that followed
+    by the trace trick, the counted-state rule) against the definitions written plainly: per
+    step Q and rewards recorded, G_t summed backwards. Twin critics (Q1 and the min differ), a
+    policy that terminates and one cut by the cap; gamma 0.8 and T = 30 put the cut at t = 9."""
+    env = PointMass()
+    trainer = make_train(config_lib.make(**{**TINY, "algo": "td3"}), env)
+    obs0 = jnp.zeros((env.observation_size,), jnp.float32)
+    act0 = jnp.zeros((env.action_size,), jnp.float32)
+    from expectjax import networks
+
+    critic = networks.init_critics(trainer.critic, jax.random.key(4), 2, obs0, act0)
+    actor = trainer.actor.init(jax.random.key(5), obs0)
+    pushing = jax.tree_util.tree_map(lambda x: x, actor)
+    pushing["params"]["Dense_0"]["bias"] = jnp.full_like(actor["params"]["Dense_0"]["bias"], 5.0)  # a = +1: falls off
+    still = jax.tree_util.tree_map(lambda x: x, actor)
+    still["params"]["Dense_0"]["kernel"] = jnp.zeros_like(actor["params"]["Dense_0"]["kernel"])  # a = 0: stays, cut at T
+    still["params"]["Dense_0"]["bias"] = jnp.zeros_like(actor["params"]["Dense_0"]["bias"])
+    gamma, T = 0.8, 30
+    H = evaluate.value_horizon(gamma)
+    assert H == 21 and 0.8 ** H <= evaluate.VALUE_TAIL < 0.8 ** (H - 1)
+    ev = evaluate.make_evaluator(env, evaluate.policy_fn(trainer), episode_length=T,
+                                 value_fn=evaluate.value_fn(trainer), gamma=gamma)
+    plain = evaluate.make_evaluator(env, evaluate.policy_fn(trainer), episode_length=T)
+    key = jax.random.key(9)
+    omegas = jnp.asarray([[0.5], [3.0]])
+    qf = jax.jit(evaluate.value_fn(trainer))
+    act = jax.jit(evaluate.policy_fn(trainer))
+    step, reset = jax.jit(env.step), jax.jit(env.reset)
+    terminated_seen = set()
+    for a in (pushing, still):
+        (ret, stats), _ = evaluate.run_slots(ev, (a, critic), 0, omegas, key, episodes=2, chunk_size=3)
+        np.testing.assert_allclose(ret, evaluate.run_slots(plain, a, 0, omegas, key, episodes=2)[0], rtol=1e-6)
+        assert stats.shape == (len(evaluate.VALUE_STATS), 2, 2)
+        for k, om in enumerate(np.asarray(omegas)):
+            for e in range(2):
+                s = reset(evaluate.episode_keys(key, 2)[e], jnp.asarray(om))
+                q1s, qms, rs, term = [], [], [], False
+                for t in range(T):
+                    q1, qm = qf(critic, a, s.obs, 0)
+                    q1s.append(float(q1)), qms.append(float(qm))
+                    s = step(s, act(a, s.obs, 0))
+                    rs.append(float(s.reward))
+                    if float(s.done) > 0:
+                        term = float(s.info["truncation"]) == 0
+                        break
+                G = np.zeros(len(rs))
+                acc = 0.0
+                for t in reversed(range(len(rs))):
+                    acc = rs[t] + gamma * acc
+                    G[t] = acc
+                counted = [t for t in range(len(rs)) if term or t < T - H]
+                want = [sum(q1s[t] for t in counted), sum(qms[t] for t in counted), sum(G[t] for t in counted),
+                        len(counted), q1s[0], qms[0], G[0], float(term)]
+                np.testing.assert_allclose(stats[:, k, e], want, rtol=2e-5, atol=2e-4, err_msg=f"point {k} ep {e}")
+                terminated_seen.add(term)
+    assert terminated_seen == {True, False}
+    v = evaluate.summarize_value(stats[:, 0, :], gamma, T, "td3")
+    assert v["n_states"] == int(stats[3, 0].sum()) and v["horizon"] == H and v["critic"].startswith("Q1")
+    np.testing.assert_allclose(v["bias"], (stats[0, 0].sum() - stats[2, 0].sum()) / stats[3, 0].sum(), rtol=1e-6)
+    assert v["q_min"] <= v["q"] + 1e-6  # the min of two critics
+
+
 def test_summarize_by_hand():
     r = np.array([[[1.0, 3.0], [5.0, 7.0], [0.0, 2.0]]])  # 1 run, K = 3 points, E = 2
     s = evaluate.summarize(r)

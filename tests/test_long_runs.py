@@ -43,6 +43,21 @@ def test_kill_and_resume_gives_the_same_parameters(tmp_path, uninterrupted):
     assert steps == [json.loads(l)["step"] for l in (uninterrupted / "metrics.jsonl").read_text().splitlines()]
 
 
+def test_sigterm_stops_at_a_chunk_boundary_and_resumes_bit_exactly(tmp_path, uninterrupted):
+    """SIGTERM (here its test hook, after the second chunk): the chunk finishes, the state is
+    checkpointed at that boundary (not at ckpt_every's 500-step grid only), exit 75, no params;
+    resume= then ends with the uninterrupted run's parameters."""
+    out = tmp_path / "stopped"
+    r = cli(TINY + ["ckpt_every=0", f"out={out}"], {"EXPECTJAX_TEST_STOP_AFTER_CHUNKS": "2"})
+    assert r.returncode == run.STOPPED_EXIT, (r.returncode, r.stderr[-2000:])
+    assert "stopped at step 1000 (SIGTERM)" in r.stderr and not (out / "params").exists()
+    assert [p.name for p in (out / "checkpoints").iterdir() if p.name.isdigit()] == ["1000"]
+    r = cli([f"resume={out}"])
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "from step 1000" in r.stderr
+    assert param_bytes(out) == param_bytes(uninterrupted)
+
+
 def test_corrupt_checkpoint_falls_back_to_the_previous(tmp_path, uninterrupted):
     out = tmp_path / "corrupt"
     shutil.copytree(uninterrupted, out)

@@ -1,0 +1,104 @@
+"""The reproduction campaign (experiments/reproduce.py) on the toy env: two cells, the first
+finished, the second stopped mid-training at a chunk boundary, then resumed from its checkpoint;
+the table with both, the orderings, the diagnostic and the figures; its refusals."""
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from experiments import reproduce  # noqa: E402
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def argv(tmp_path, *more):
+    return ["table=1", "envs=pointmass", "methods=td3,expectrl", "alphas=0.2,0.4", "seeds=2", "steps=600",
+            "num_envs=4", "episodes=2", "eval_every=400", f"out={tmp_path / 'out'}", f"work={tmp_path / 'work'}",
+            "progress=false", "run.learning_starts=300", "run.hidden=16,16", "run.chunk_steps=200",
+            "run.buffer_size=2000", "run.batch_size=32", "run.gamma=0.8", *more]
+
+
+def test_campaign_interrupted_and_resumed(tmp_path, capfd, monkeypatch):
+    out, work = tmp_path / "out", tmp_path / "work"
+    # 1. one cell only: td3 finishes, expectrl waits
+    assert reproduce.run(argv(tmp_path, "max_cells=1")) == reproduce.STOPPED_EXIT
+    first = capfd.readouterr()
+    assert (out / "cells" / "pointmass" / "td3" / "cell.json").is_file()
+    assert not (out / "cells" / "pointmass" / "expectrl").exists()
+    assert "| TD3 twin critic | done |" in first.out and "| ExpectRL | not started (max_cells) |" in first.out
+    # 2. the expectrl cell stopped after its first chunk (the trainer's SIGTERM path): checkpointed
+    monkeypatch.setenv("EXPECTJAX_TEST_STOP_AFTER_CHUNKS", "1")
+    assert reproduce.run(argv(tmp_path)) == reproduce.STOPPED_EXIT
+    err = capfd.readouterr().err
+    assert "pointmass/td3: done (skipped)" in err and "stopped at a chunk boundary" in err
+    assert not (out / "cells" / "pointmass" / "expectrl").exists()
+    assert [p.name for p in (work / "pointmass" / "expectrl" / "checkpoints").iterdir() if p.name.isdigit()] == ["200"]
+    # 3. resumed from that checkpoint and finished; the table holds both cells
+    monkeypatch.delenv("EXPECTJAX_TEST_STOP_AFTER_CHUNKS")
+    assert reproduce.run(argv(tmp_path)) == 0
+    cap = capfd.readouterr()
+    assert "pointmass/td3: done (skipped)" in cap.err and "pointmass/expectrl: resuming" in cap.err
+    assert "from step 200" in cap.err
+    md = (out / "table1_reduced.md").read_text()
+    assert md == cap.out.strip() + "\n" or cap.out.startswith(md[:200])
+    assert "| TD3 twin critic | done |" in md and "| ExpectRL | done |" in md and "ExpectRL α=0.4" in md
+    assert md.count("±") >= 6 and "ExpectRL (best α) >= TD3 twin critic" in md
+    assert "| ExpectRL (best α < 0.5) > TD3 one critic | pending |" in md  # td3_single not in this campaign
+    res = json.loads((out / "table1_reduced.json").read_text())
+    claim = res["envs"]["pointmass"]["orderings"]["ExpectRL (best α) >= TD3 twin critic"]
+    assert claim["holds"] in (True, False) and claim["se"] >= 0
+    # the resumed cell is the whole run: every chunk logged once, the last at the full budget
+    cell = out / "cells" / "pointmass" / "expectrl"
+    steps = [int(line.split(",")[0]) for line in (cell / "curve.csv").read_text().splitlines()[1:]]
+    assert sorted(steps) == sorted([s for s in (200, 400, 600) for _ in range(4)])
+    c = json.loads((cell / "cell.json").read_text())
+    assert len(c["runs"]) == 4 and {r["alpha"] for r in c["runs"]} == {0.2, 0.4}
+    vb = c["runs"][0]["value_bias"]
+    assert vb["critic"] == "the one critic" and vb["n_states"] > 0 and vb["bias"] == pytest.approx(vb["q"] - vb["g"])
+    evals = [json.loads(x) for x in (cell / "evals.jsonl").read_text().splitlines()]
+    assert {e["step"] for e in evals} == {400} and all(e["value_bias"]["g"] is not None for e in evals)
+    td3 = json.loads((out / "cells" / "pointmass" / "td3" / "cell.json").read_text())
+    assert td3["runs"][0]["value_bias"]["critic"].startswith("Q1")
+    figs = sorted(p.name for p in (out / "figures").iterdir())
+    assert figs == ["pointmass_learning_curves.png", "pointmass_nominal_vs_alpha.png", "pointmass_value_bias.png"]
+    assert all((out / "figures" / f).read_bytes()[:8] == PNG for f in figs)
+    # 4. other settings in the same out= are refused before anything runs
+    with pytest.raises(reproduce.common.ArgError, match="other settings"):
+        reproduce.run(argv(tmp_path, "seeds=3"))
+
+
+@pytest.mark.parametrize("bad, msg", [
+    ("table=3", "table='3' is not known"),
+    ("budget=huge", "budget='huge' is not known"),
+    ("methods=td3,sac", "not accepted"),
+    ("run.num_envs=10", "run.num_envs is set by num_envs="),
+    ("envs=hopper9", "unknown env"),
+])
+def test_bad_input_exits_2(bad, msg, tmp_path, capsys):
+    assert reproduce.common.main_guard(reproduce.run, [bad, f"out={tmp_path / 'o'}"]) == 2
+    assert msg in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_dry_run_lists_the_reduced_cells(capsys):
+    assert reproduce.run(["table=1", "dry_run=true"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert [x.split(":")[0] for x in lines] == [f"{e}/{m}" for e in ("hopper", "walker2d")
+                                               for m in ("td3", "td3_single", "expectrl", "auto")]
+    assert all("steps=1000000" in x and "seeds=5" in x and f"num_envs={reproduce.DEFAULT_NUM_ENVS}" in x for x in lines)
+    assert "alpha=0.2,0.3,0.4" in lines[2] and "eval_episodes=30" in lines[0]
+    assert reproduce.run(["table=2", "dry_run=true"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 3 and all("env=hopper1" in x and "steps=2000000" in x and "eval_grid=10" in x for x in lines)
+    assert reproduce.run(["table=numenvs", "dry_run=true"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert [x.split(":")[0] for x in lines] == ["hopper/expectrl_ne10", "hopper/expectrl_ne100"]
+    assert reproduce.run(["table=1", "budget=cpu", "dry_run=true"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 3 and all("hidden=64,64" in x and "steps=300000" in x and "seeds=3" in x for x in lines)
