@@ -168,6 +168,14 @@ HELPERS = textwrap.dedent(r"""
     out["eval_rel_diff"] = max(float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1.0))) for a, b in [(shd, ref), (shd1, ref1)])
     out["eval_rel_diff_chunk_5_vs_8"] = float(np.max(np.abs(ref8 - ref) / np.maximum(np.abs(ref), 1.0)))
     out["eval_varies"] = bool(np.ptp(ref) > 1.0)
+    # the value-estimation diagnostic's stats ((R, F, S) per chunk) split over the devices too
+    evv = evaluate.make_evaluator(s.env, evaluate.policy_fn(s.trainer), value_fn=evaluate.value_fn(s.trainer), gamma=0.8)
+    critic = jax.tree_util.tree_map(lambda x: np.asarray(x)[:6], saved.critic)
+    (rv, sv), _ = evaluate.run_slots(evv, (actor, critic), heads, om, key, episodes=3, chunk_size=5)
+    (rvs, svs), _ = evaluate.run_slots(evv, (actor, critic), heads, om, key, episodes=3, chunk_size=5, mesh=m)
+    rel = lambda a, b: float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1.0)))  # noqa: E731
+    out["value_shapes"] = [list(sv.shape), list(svs.shape)]
+    out["value_rel_diff"] = max(rel(rv, ref), rel(rvs, ref), rel(svs, sv))
     print("RESULT " + json.dumps(out))
 """)
 
@@ -193,6 +201,7 @@ def test_mesh_padding_hlo_checkpoint_and_eval_in_one_process(tmp_path):
     assert out["eval_shapes"] == [[6, 6, 3], [6, 6, 3]] and out["eval_chunks"] == [5, 8]
     # float32 rounding only (~3e-7 of a return of ~45), as the unsharded program's own chunk size gives
     assert out["eval_rel_diff"] < 1e-5 and out["eval_rel_diff_chunk_5_vs_8"] < 1e-5 and out["eval_varies"], out
+    assert out["value_shapes"] == [[6, 8, 6, 3]] * 2 and out["value_rel_diff"] < 1e-5, out
 
 
 # ------------------------------------------------------------------------------ the CLI
