@@ -297,23 +297,24 @@ def _has_bias(ev: Optional[dict]) -> bool:
 def train_cell(cell: Cell, wdir: Path, deadline: Optional[float], progress: bool) -> str:
     """Trains (or resumes) the cell's program in ``wdir``: "trained", "stopped" or "failed"."""
     marker = wdir.with_name(wdir.name + ".cell.json")  # beside the run folder (expectjax.run owns its inside)
+    rf = common.RunFolder(wdir)
     same = _read_json(marker) == cell.settings()
-    if same and (wdir / "summary.json").is_file():
+    if same and rf.summary.is_file():
         return "trained"
-    ckpts = wdir / "checkpoints"
+    ckpts = rf.checkpoints
     if same and ckpts.is_dir() and any(p.name.isdigit() for p in ckpts.iterdir()):
         common.log(f"{cell.id}: resuming {wdir}")
         cmd = [sys.executable, "-m", "expectjax.run", f"resume={wdir}", f"progress={str(progress).lower()}"]
     else:
         if wdir.exists():
-            if not (marker.is_file() or (wdir / "config.json").is_file()):
+            if not (marker.is_file() or rf.is_run_folder()):
                 raise common.ArgError(f"work folder {wdir} exists and is not a campaign cell's: not removing it")
             shutil.rmtree(wdir)
-        common.write_json(marker, cell.settings())
+        common.write_json_atomic(marker, cell.settings())
         cmd = [sys.executable, "-m", "expectjax.run", *cell.argv(wdir, progress)]
         common.log(f"{cell.id}: training {' '.join(cmd[3:])}")
     rc = run_child(cmd, deadline)
-    if rc != 0 and (wdir / "summary.json").is_file():  # trained; its own final evaluation did not finish
+    if rc != 0 and rf.summary.is_file():  # trained; its own final evaluation did not finish
         return "trained"
     if rc == STOPPED_EXIT:
         common.log(f"{cell.id}: stopped at a chunk boundary and checkpointed; the same command resumes it")
@@ -327,7 +328,7 @@ def train_cell(cell: Cell, wdir: Path, deadline: Optional[float], progress: bool
 def evaluate_cell(cell: Cell, wdir: Path, deadline: Optional[float], progress: bool, force: bool = False) -> str:
     """eval.json with the diagnostic in ``wdir`` (the trainer's eval=true wrote it unless it was
     stopped during evaluation, or ``force``): "evaluated", "stopped" or "failed"."""
-    if not force and _has_bias(_read_json(wdir / "eval.json")):
+    if not force and _has_bias(_read_json(common.RunFolder(wdir).eval_json)):
         return "evaluated"
     if Stop.requested or (deadline is not None and time.time() > deadline):
         return "stopped"
@@ -337,7 +338,7 @@ def evaluate_cell(cell: Cell, wdir: Path, deadline: Optional[float], progress: b
     rc = run_child(cmd, deadline)
     if rc != 0:
         return "stopped" if Stop.requested or (deadline is not None and time.time() > deadline) else "failed"
-    return "evaluated" if _has_bias(_read_json(wdir / "eval.json")) else "failed"
+    return "evaluated" if _has_bias(_read_json(common.RunFolder(wdir).eval_json)) else "failed"
 
 
 def curve_csv(metrics: list[dict]) -> str:
@@ -360,21 +361,22 @@ def curve_csv(metrics: list[dict]) -> str:
 
 def collect_cell(cell: Cell, wdir: Path, rdir: Path, wall: dict) -> None:
     """The cell's small files into ``rdir``, atomically (written aside, then renamed)."""
-    ev = _read_json(wdir / "eval.json")
-    summary = _read_json(wdir / "summary.json") or {}
+    rf = common.RunFolder(wdir)
+    ev = _read_json(rf.eval_json)
+    summary = _read_json(rf.summary) or {}
     tmp = rdir.with_name(rdir.name + ".tmp")
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
-    for name in ("config.json", "runs.json", "evals.jsonl"):
-        if (wdir / name).is_file():
-            shutil.copyfile(wdir / name, tmp / name)
-    common.write_json(tmp / "summary.json", {k: v for k, v in summary.items() if k != "compile_cache"})
-    common.write_json(tmp / "eval.json", ev)
+    for src in (rf.config, rf.runs, rf.evals):
+        if src.is_file():
+            shutil.copyfile(src, tmp / src.name)
+    common.write_json_atomic(tmp / "summary.json", {k: v for k, v in summary.items() if k != "compile_cache"})
+    common.write_json_atomic(tmp / "eval.json", ev)
     common.write_text_atomic(tmp / "curve.csv", curve_csv(common.read_metrics(wdir)))
     runs = [{"index": r["index"], "seed": r["seed"], "alpha": r["alpha"], "nominal": r["nominal"]["mean"],
              "worst": r["worst"], "average": r["average"], "value_bias": r.get("value_bias")} for r in ev["runs"]]
-    common.write_json(tmp / "cell.json", {
+    common.write_json_atomic(tmp / "cell.json", {
         "settings": cell.settings(), "status": "done", "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "device": ev["eval"].get("device"), "train_wall_s": summary.get("wall_s"),
         "env_steps_per_s_total": summary.get("env_steps_per_s_total"), "campaign_wall_s": wall, "runs": runs})
@@ -437,7 +439,7 @@ def run_campaign(args: Args, extra: list[str]) -> int:
             for c in cells:
                 rdir, wdir = out / "cells" / c.id, work / c.id
                 done = (rdir / "cell.json").is_file()
-                if done and not (args.reeval and (wdir / "summary.json").is_file()):
+                if done and not (args.reeval and common.RunFolder(wdir).summary.is_file()):
                     status[c.id] = "done"
                     common.log(f"{c.id}: done (skipped)")
                     continue
@@ -619,7 +621,7 @@ def write_report(args: Args, budget: Budget, cells: list[Cell], status: dict) ->
     text = "\n".join(md) + "\n"
     result["figures"] = [str(p) for p in figures]
     common.write_text_atomic(out / f"{report_name(args)}.md", text)
-    common.write_json(out / f"{report_name(args)}.json", result)
+    common.write_json_atomic(out / f"{report_name(args)}.json", result)
     return text
 
 
