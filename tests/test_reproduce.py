@@ -24,6 +24,7 @@ def argv(tmp_path, *more):
             "run.buffer_size=2000", "run.batch_size=32", "run.gamma=0.8", *more]
 
 
+@pytest.mark.slow
 def test_campaign_interrupted_and_resumed(tmp_path, capfd, monkeypatch):
     out, work = tmp_path / "out", tmp_path / "work"
     # 1. one cell only: td3 finishes, expectrl waits
