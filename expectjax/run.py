@@ -206,7 +206,7 @@ class Session:
         self.it = 0
         self.ckpt = None
         self._evaluator = None
-        self._final = None  # (actor, head) of the real runs on the host, once trained (save_params)
+        self._final = None  # (actor, head, critic) of the real runs on the host, once trained (save_params)
 
     def abstract_state(self, rows: int, replicated: bool = False):
         """The state of ``rows`` runs (real ones, then the last repeated) as ShapeDtypeStructs

@@ -603,7 +603,7 @@ def write_report(args: Args, budget: Budget, cells: list[Cell], status: dict) ->
                     for a, s in st[m]["per_alpha"].items():
                         rows.append([f"  ExpectRL α={a:g}", ""] + [common.fmt(st[mm]["per_alpha"][a]["mean"], st[mm]["per_alpha"][a]["se"], unit, st[mm]["per_alpha"][a]["n"]) for mm, _ in metric_cols] + ["-"] * len(metric_cols))
         md += [common.md_table(header, rows), ""]
-        claims = orderings(args.table, stats, pcells)
+        claims = orderings(args.table, stats, pcells, {c.method + c.suffix for c in env_cells.values()})
         result["envs"][env]["orderings"] = claims
         if claims:
             md += ["Orderings the paper claims:", ""]
@@ -643,32 +643,36 @@ def _jsonable(x):
     return x
 
 
-def orderings(table: str, stats: dict, pcells: dict) -> dict:
+def orderings(table: str, stats: dict, pcells: dict, present=None) -> dict:
+    """The paper's claimed orderings on ``stats`` (finished cells). A claim on a method that is
+    not among ``present`` (the campaign's cells) says "not in this campaign" instead of "pending"."""
     def best(key, metric):
         s = stats.get(key, {}).get(metric)
         return None if s is None else s["all"]
 
+    def claim(a_key, b_key, metric, strict, pa, pb, a_stat=None):
+        missing = [k for k in (a_key, b_key) if present is not None and k not in present]
+        if missing:
+            v = {"holds": None, "text": f"not in this campaign ({', '.join(missing)})"}
+        else:
+            v = verdict(a_stat if a_stat is not None else best(a_key, metric), best(b_key, metric), strict)
+        return {**v, "paper": paper_verdict(pa, pb, strict) if pa is not None or pb is not None else "-"}
+
     claims = {}
     if table == "1":
-        claims["ExpectRL (best α < 0.5) > TD3 one critic"] = {
-            **verdict(best("expectrl", "nominal"), best("td3_single", "nominal"), strict=True),
-            "paper": paper_verdict(pcells.get("expectrl"), pcells.get("td3_single"), True)}
-        claims["ExpectRL (best α) >= TD3 twin critic"] = {
-            **verdict(best("expectrl", "nominal"), best("td3", "nominal"), strict=False),
-            "paper": paper_verdict(pcells.get("expectrl"), pcells.get("td3"), False)}
+        p = lambda k: pcells.get(k)  # noqa: E731
+        claims["ExpectRL (best α < 0.5) > TD3 one critic"] = claim("expectrl", "td3_single", "nominal", True,
+                                                                   p("expectrl"), p("td3_single"))
+        claims["ExpectRL (best α) >= TD3 twin critic"] = claim("expectrl", "td3", "nominal", False, p("expectrl"), p("td3"))
         per = stats.get("expectrl", {}).get("nominal", {}).get("per_alpha", {})
         for a, s in per.items():
-            claims[f"ExpectRL α={a:g} > TD3 one critic"] = {**verdict(s, best("td3_single", "nominal"), strict=True),
-                                                             "paper": "-"}
-        claims["AutoExpectRL >= TD3 twin critic"] = {
-            **verdict(best("auto", "nominal"), best("td3", "nominal"), strict=False),
-            "paper": paper_verdict(pcells.get("auto"), pcells.get("td3"), False)}
+            claims[f"ExpectRL α={a:g} > TD3 one critic"] = {**claim("expectrl", "td3_single", "nominal", True, None, None,
+                                                                    a_stat=s), "paper": "-"}
+        claims["AutoExpectRL >= TD3 twin critic"] = claim("auto", "td3", "nominal", False, p("auto"), p("td3"))
     elif table == "2":
         pw = lambda k: (pcells.get(k) or {}).get("worst")  # noqa: E731
-        claims["ExpectRL worst > TD3 worst"] = {**verdict(best("expectrl", "worst"), best("td3", "worst"), strict=True),
-                                                "paper": paper_verdict(pw("expectrl"), pw("td3"), True)}
-        claims["AutoExpectRL worst > TD3 worst"] = {**verdict(best("auto", "worst"), best("td3", "worst"), strict=True),
-                                                    "paper": paper_verdict(pw("auto"), pw("td3"), True)}
+        claims["ExpectRL worst > TD3 worst"] = claim("expectrl", "td3", "worst", True, pw("expectrl"), pw("td3"))
+        claims["AutoExpectRL worst > TD3 worst"] = claim("auto", "td3", "worst", True, pw("auto"), pw("td3"))
     return claims
 
 
@@ -683,10 +687,10 @@ def bias_section(env_cells: dict, loaded: dict, unit: float) -> list[str]:
             continue
         alphas = sorted({r["alpha"] for r in d["runs"] if r["alpha"] is not None}) or [None]
         for a in alphas:
-            vals = {k: common.stat(bias_values(d, k, a)) for k in ("q", "g", "bias", "rel_bias", "q0", "g0")}
-            vb = next(r["value_bias"] for r in d["runs"] if r.get("value_bias"))
+            vals = {k: common.stat(bias_values(d, k, a)) for k in ("q", "g", "bias", "bias_min", "rel_bias", "q0", "g0")}
             label = c.label + (f" α={a:g}" if a is not None else "")
-            rows.append([label, vb.get("critic", "-")] + [f"{vals[k]['mean']:.1f} ± {vals[k]['se']:.1f}" for k in ("q", "g", "bias")]
+            critic = {"td3": "Q1", "auto": "reported head"}.get(c.algo, "the one")
+            rows.append([label, critic] + [f"{vals[k]['mean']:.1f} ± {vals[k]['se']:.1f}" for k in ("q", "g", "bias", "bias_min")]
                         + [f"{vals['rel_bias']['mean']:+.2f} ± {vals['rel_bias']['se']:.2f}"]
                         + [f"{vals[k]['mean']:.1f} ± {vals[k]['se']:.1f}" for k in ("q0", "g0")])
     if not rows:
@@ -694,8 +698,10 @@ def bias_section(env_cells: dict, loaded: dict, unit: float) -> list[str]:
     return ["Value-estimation bias at the final evaluation (raw returns, not x 10^3): the critic's Q(s, μ(s)) "
             "averaged over the states of the deterministic evaluation episodes against the discounted return that "
             "followed them (states whose return is cut by the time limit within the discount horizon left out); "
-            "bias = Q − G, relative = bias / |G|; Q0 / G0 at the initial states. Mean ± SE over seeds.", "",
-            common.md_table(["method", "critic", "Q", "G", "bias", "relative", "Q0", "G0"], rows), ""]
+            "bias = Q − G, relative = bias / |G|; Q0 / G0 at the initial states. Q is TD3's Q1 (the critic its "
+            "actor maximises); bias (min) uses the minimum over the critics (TD3's target; the same with one "
+            "critic); AutoExpectRL's is the reported head's critic. Mean ± SE over seeds.", "",
+            common.md_table(["method", "critic", "Q", "G", "bias", "bias (min)", "relative", "Q0", "G0"], rows), ""]
 
 
 def numenvs_section(cells: list[Cell], loaded: dict) -> list[str]:

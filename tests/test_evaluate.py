@@ -318,4 +318,8 @@ def test_auto_evaluates_every_head_and_reports_the_best(tmp_path):
         assert w["head"] == w["bandit_head"] == b["bandit_head"] and "heads" not in w
         assert w["average"] == pytest.approx(heads[w["head"]]["average"], rel=1e-5, abs=1e-5)
         assert w["nominal"]["mean"] == pytest.approx(heads[w["head"]]["nominal"], rel=1e-5, abs=1e-5)
+        # the value diagnostic follows the reported head: the same as best_weight's where they agree
+        assert b["value_bias"]["critic"].startswith("the critic head") and b["value_bias"]["q0"] is not None
+        if w["head"] == b["head"]:
+            assert b["value_bias"]["q0"] == pytest.approx(w["value_bias"]["q0"], rel=1e-5, abs=1e-5)
     assert evaluate.main([f"run={out}", "auto_eval=mean"]) == 2

@@ -6,6 +6,7 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -50,7 +51,7 @@ def test_campaign_interrupted_and_resumed(tmp_path, capfd, monkeypatch):
     assert md == cap.out.strip() + "\n" or cap.out.startswith(md[:200])
     assert "| TD3 twin critic | done |" in md and "| ExpectRL | done |" in md and "ExpectRL α=0.4" in md
     assert md.count("±") >= 6 and "ExpectRL (best α) >= TD3 twin critic" in md
-    assert "| ExpectRL (best α < 0.5) > TD3 one critic | pending |" in md  # td3_single not in this campaign
+    assert "| ExpectRL (best α < 0.5) > TD3 one critic | not in this campaign (td3_single) |" in md
     res = json.loads((out / "table1_reduced.json").read_text())
     claim = res["envs"]["pointmass"]["orderings"]["ExpectRL (best α) >= TD3 twin critic"]
     assert claim["holds"] in (True, False) and claim["se"] >= 0
@@ -103,3 +104,24 @@ def test_dry_run_lists_the_reduced_cells(capsys):
     assert reproduce.run(["table=1", "budget=cpu", "dry_run=true"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 3 and all("hidden=64,64" in x and "steps=300000" in x and "seeds=3" in x for x in lines)
+
+
+def test_orderings_by_hand():
+    s = lambda m, se: {"all": {"mean": m, "se": se, "n": 3}}  # noqa: E731
+    stats = {"td3": {"nominal": s(2.0, 0.1)}, "td3_single": {"nominal": s(1.0, 0.1)},
+             "expectrl": {"nominal": {**s(2.5, 0.2), "per_alpha": {0.2: {"mean": 2.5, "se": 0.2, "n": 3},
+                                                                   0.4: {"mean": 1.05, "se": 0.1, "n": 3}}}}}
+    paper = {"td3": (2.88, 0.1), "td3_single": (2.022, 0.09), "expectrl": (3.1, 0.05), "auto": (3.03, 0.11)}
+    c = reproduce.orderings("1", stats, paper, {"td3", "td3_single", "expectrl"})
+    one = c["ExpectRL (best α < 0.5) > TD3 one critic"]
+    assert one["holds"] and one["diff"] == pytest.approx(1.5) and one["se"] == pytest.approx(np.hypot(0.2, 0.1))
+    assert one["text"] == "yes (beyond 2 SE)" and one["paper"] == "yes"
+    assert c["ExpectRL (best α) >= TD3 twin critic"]["text"] == "yes (beyond 2 SE)"
+    assert c["ExpectRL α=0.4 > TD3 one critic"]["text"] == "yes (within 2 SE)"  # 0.05 < 2 x 0.14
+    assert c["AutoExpectRL >= TD3 twin critic"]["text"] == "not in this campaign (auto)"
+    stats["td3"]["nominal"] = s(3.0, 0.1)
+    assert reproduce.orderings("1", stats, paper)["ExpectRL (best α) >= TD3 twin critic"]["text"] == "no (beyond 2 SE)"
+    assert reproduce.orderings("1", stats, paper)["AutoExpectRL >= TD3 twin critic"]["text"] == "pending"
+    w = reproduce.orderings("2", {"td3": {"worst": s(0.4, 0.02)}, "expectrl": {"worst": s(0.44, 0.01)}},
+                            {"td3": {"worst": (0.4, 0.02)}, "expectrl": {"worst": (0.44, 0.01)}}, {"td3", "expectrl"})
+    assert w["ExpectRL worst > TD3 worst"]["holds"] and w["ExpectRL worst > TD3 worst"]["paper"] == "yes"
