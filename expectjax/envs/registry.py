@@ -19,17 +19,19 @@ TOY_ENV = "pointmass"  # a seconds-to-compile env for tests and demos (expectjax
 
 # Constraint-solver settings per env (Newton). The XMLs ask for 100 iterations (PGS 50 for
 # HumanoidStandup) and 50 line-search iterations; under vmap MJX pays for the worst slot of
-# a batch and for every line-search iteration. Chosen with experiments/env_solver_probe.py
-# (table in docs/envs.md): below Ant 8 / HalfCheetah 4 / Hopper 2 / Walker 4 /
-# HumanoidStandup 8 iterations the Newton loop is cut before convergence; at or above,
-# trajectories were bit-identical to the XML's settings. Defaults: twice that threshold;
+# a batch and for every line-search iteration. First chosen with experiments/env_solver_probe.py
+# at the XMLs' own parameters (below Ant 8 / HalfCheetah 4 / Hopper 2 / Walker 4 /
+# HumanoidStandup 8 iterations the Newton loop is cut before convergence); then checked at the
+# corners and edges of every set's box with experiments/solver_corners_c.py, where the largest
+# count seen was Ant 7, HalfCheetah 7, Hopper 4, Walker 6, HumanoidStandup 8 (docs/envs.md). Caps:
+# the larger of the previous cap and max(1.5 x that count, count + 2), rounded up to even.
 # ls_iterations 8, twice the smallest value that was exact for Ant, HalfCheetah, Hopper and
 # HumanoidStandup (Walker: within 1e-4 of ls=50 over 50 steps, 7e-4 from Gymnasium).
 SOLVER_DEFAULTS: dict[str, dict[str, int]] = {
     "ant": dict(solver_iterations=16, ls_iterations=8),
-    "halfcheetah": dict(solver_iterations=8, ls_iterations=8),
-    "hopper": dict(solver_iterations=4, ls_iterations=8),
-    "walker2d": dict(solver_iterations=8, ls_iterations=8),
+    "halfcheetah": dict(solver_iterations=12, ls_iterations=8),
+    "hopper": dict(solver_iterations=6, ls_iterations=8),
+    "walker2d": dict(solver_iterations=10, ls_iterations=8),
     "humanoidstandup": dict(solver_iterations=16, ls_iterations=8),
 }
 
