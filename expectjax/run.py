@@ -484,6 +484,18 @@ def _resume_config(argv: list[str]) -> tuple[Config, Path]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """The CLI. SIGTERM from here on (setup and compile included) stops the training at its next
+    chunk boundary (module docstring); during the final evaluation it lets the evaluation finish."""
+    _StopFlag.requested = False
+    previous = signal.signal(signal.SIGTERM, _StopFlag.handler) if _main_thread() else None
+    try:
+        return _main(argv)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if any(a in ("-h", "--help", "help") for a in argv):
         print(_help())
@@ -540,17 +552,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         write_json_atomic(session.folder.config, dataclasses.asdict(c))
         write_json_atomic(session.folder.runs, run_rows(session.specs))
     print(f"expectjax: {len(session.specs)} run(s) of {c.algo} on {c.env}{' with DR' if c.dr else ''} -> {out}", file=sys.stderr)
-    _StopFlag.requested = False
-    previous = signal.signal(signal.SIGTERM, _StopFlag.handler) if _main_thread() else None
     try:
         summary = session.train(progress=c.progress)
     except NonFiniteError as e:
         session.close()
         print(f"expectjax.run: error: {e}", file=sys.stderr)
         return 3
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
     if "stopped_at_step" in summary:  # SIGTERM: checkpointed at the chunk boundary, no params/summary
         session.close()
         print(f"expectjax: stopped at step {summary['stopped_at_step']} (SIGTERM), checkpointed; "

@@ -268,7 +268,9 @@ def _env() -> dict:
 
 def run_child(cmd: list[str], deadline: Optional[float]) -> int:
     """Runs a trainer / evaluator subprocess (stdout discarded: its JSON summary is in its
-    folder; stderr passed through), sending it SIGTERM once when ``deadline`` passes."""
+    folder; stderr passed through), sending it SIGTERM once when ``deadline`` passes. A child
+    that SIGTERM ended before it could checkpoint (still importing) is reported as stopped
+    (STOPPED_EXIT), not failed."""
     proc = subprocess.Popen(cmd, cwd=common.REPO_ROOT, env=_env(), stdout=subprocess.DEVNULL,
                             preexec_fn=_die_with_parent if os.name == "posix" else None)
     Stop.child = proc
@@ -276,7 +278,8 @@ def run_child(cmd: list[str], deadline: Optional[float]) -> int:
     try:
         while True:
             try:
-                return proc.wait(timeout=1.0)
+                rc = proc.wait(timeout=1.0)
+                return STOPPED_EXIT if signalled and rc == -signal.SIGTERM else rc
             except subprocess.TimeoutExpired:
                 pass
             if not signalled and (Stop.requested or (deadline is not None and time.time() > deadline)):
