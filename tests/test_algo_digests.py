@@ -1,0 +1,138 @@
+"""The TD3 family's arithmetic is pinned: parameters after a fixed number of iterations match a
+recorded digest (tests/fixtures/algo_digests.json), on the toy env and on one MJX env.
+
+What is compared. Each config trains two runs (seeds 0 and 1) for ``ITERS`` iterations from
+iteration 0 (toy: 10 warm-up iterations, then 2 learning iterations of 100 gradient steps);
+the state is cut into named groups (actor, critic, their targets and optimiser states, the
+replay contents, the env slots' observations and omegas, the bandit) and each group's leaves are
+hashed (sha256 of the raw bytes, in tree order). A refactoring that keeps the arithmetic keeps
+every hash.
+
+Floats are bit-exact only for the same program on the same compiler: the digests were recorded
+with the jax/jaxlib versions and XLA_FLAGS stored beside them (the test session's -O0, see
+conftest.py), on x86-64 CPU. Where the versions or flags differ, the hashes cannot be expected to
+match, and the test compares stored float summaries instead (per group: sum, sum of squares and
+max |x| over the leaves, rtol 1e-3): loose enough for another compiler's rounding over ~200
+gradient steps (measured ~1e-6 between -O0 and -O3), tight enough to catch a changed update,
+a changed key split or a dropped step.
+
+``EXPECTJAX_WRITE_DIGESTS=1 python -m pytest tests/test_algo_digests.py`` rewrites the fixture;
+do that only for a deliberate change of the arithmetic, and say so in the commit.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+from pathlib import Path
+
+import jax
+import jaxlib
+import numpy as np
+import pytest
+
+from conftest import Compiled, toy_config
+
+FIXTURE = Path(__file__).parent / "fixtures" / "algo_digests.json"
+WRITE = os.environ.get("EXPECTJAX_WRITE_DIGESTS") == "1"
+ITERS = 12
+SEEDS, ALPHAS = [0, 1], [0.3, 0.3]
+HOPPER = dict(env="hopper1", algo="expectrl", dr=True, num_envs=2, train_freq=2, gradient_steps=2, learning_starts=4,
+              batch_size=8, buffer_size=64, hidden=[8], chunk_steps=2, steps=100)
+HOPPER_ITERS = 4
+
+
+def _env_signature() -> dict:
+    return {"jax": jax.__version__, "jaxlib": jaxlib.__version__, "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            "machine": platform.machine(), "backend": jax.default_backend()}
+
+
+def groups(st) -> dict:
+    """The state cut into named groups of arrays (leading axis: the runs)."""
+    ls = st  # the learner's own state
+    rb = st.replay
+    return {
+        "actor": ls.actor,
+        "critic": ls.critic,
+        "actor_targ": ls.actor_targ,
+        "critic_targ": ls.critic_targ,
+        "actor_opt": ls.actor_opt,
+        "critic_opt": ls.critic_opt,
+        "bandit_w": ls.bandit.w,
+        "replay": (rb.obs, rb.act, rb.rew, rb.next_obs, rb.term, rb.ptr, rb.size),
+        "env_obs": st.env_state.obs,
+        "env_omega": st.env_state.info["omega"],
+        "counters": (st.steps, ls.n_updates, ls.n_actor_updates),
+    }
+
+
+def digest(tree) -> dict:
+    leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+    h = hashlib.sha256()
+    for x in leaves:
+        h.update(str(x.dtype).encode() + str(x.shape).encode())
+        h.update(np.ascontiguousarray(x).tobytes())
+    f = [x.astype(np.float64).ravel() for x in leaves]
+    cat = np.concatenate(f) if f else np.zeros(0)
+    return {"sha256": h.hexdigest(), "sum": float(cat.sum()), "sumsq": float(np.square(cat).sum()),
+            "maxabs": float(np.abs(cat).max()) if cat.size else 0.0}
+
+
+def _train(compiled: Compiled, iters: int) -> dict:
+    st = compiled.start(SEEDS, ALPHAS)
+    st, _ = compiled.chunk(st, 0, iters)
+    st = jax.device_get(st)
+    return {name: digest(tree) for name, tree in groups(st).items()}
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    if WRITE:
+        return {"signature": _env_signature(), "configs": {}}
+    return json.loads(FIXTURE.read_text())
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _write(recorded):
+    yield
+    if WRITE:
+        FIXTURE.parent.mkdir(exist_ok=True)
+        FIXTURE.write_text(json.dumps(recorded, indent=1, sort_keys=True) + "\n")
+
+
+def check(recorded, name: str, got: dict) -> None:
+    if WRITE:
+        recorded["configs"][name] = got
+        return
+    want = recorded["configs"][name]
+    assert set(got) == set(want), f"{name}: state groups changed: {sorted(got)} vs {sorted(want)}"
+    exact = recorded["signature"] == _env_signature()
+    for g in want:
+        if exact:
+            assert got[g]["sha256"] == want[g]["sha256"], f"{name}: group {g!r} is not bit-identical to the recorded run"
+        else:  # another compiler: close summaries (module docstring)
+            for k in ("sum", "sumsq", "maxabs"):
+                np.testing.assert_allclose(got[g][k], want[g][k], rtol=1e-3, atol=1e-6, err_msg=f"{name}: {g}.{k}")
+
+
+@pytest.fixture(scope="module")
+def toy_single_dr():
+    return Compiled(toy_config(algo="td3_single", dr=True, num_envs=1))
+
+
+@pytest.mark.parametrize("fixture", ["toy_td3", "toy_expectrl", "toy_auto", "toy_single_dr"])
+def test_toy_parameters_match_the_recorded_digest(fixture, request, recorded):
+    check(recorded, fixture, _train(request.getfixturevalue(fixture), ITERS))
+
+
+@pytest.mark.slow
+def test_hopper_parameters_match_the_recorded_digest(recorded):
+    """One MJX env (hopper1, expectrl with DR, two slots, tiny nets): 2 warm-up and 2 learning
+    iterations of 2 gradient steps."""
+    from expectjax import config as config_lib
+    from expectjax import envs
+
+    c = config_lib.make(**HOPPER)
+    check(recorded, "hopper1_expectrl_dr", _train(Compiled(c, envs.make("hopper1")), HOPPER_ITERS))
