@@ -13,18 +13,19 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, Callable, List, Optional
 
+from expectjax import algos as algos_lib
 from expectjax.envs.registry import TOY_ENV  # noqa: F401  (expectjax.toy.PointMass, registered like any env)
 from expectjax.errors import ConfigError
 
-ALGOS = ("td3", "td3_single", "expectrl", "auto")
+ALGOS = algos_lib.NAMES
 INITS = ("flax", "torch")  # initial layer weights (expectjax.networks)
 
 
 @dataclass
-class Config:
+class _Common:
     # --- what to train -------------------------------------------------------------------
     env: str = "hopper"  # a base env (ant, halfcheetah, hopper, walker2d, humanoidstandup) or a robust set (hopper3, ...)
-    algo: str = "expectrl"  # td3 (twin critics) | td3_single (one critic, L2) | expectrl (one critic, expectile) | auto (AutoExpectRL)
+    algo: str = "expectrl"  # td3 (twin critics) | td3_single (one critic, L2) | expectrl (one critic, expectile) | auto (AutoExpectRL); expectjax/algos
     alpha: Optional[List[float]] = None  # expectile level(s) in (0, 1), expectrl only (default 0.3); alpha=0.2,0.3 sweeps in one program
     seeds: int = 1  # runs per alpha; seed values are seed, seed+1, ..., seed+seeds-1
     seed: int = 0  # first seed
@@ -51,9 +52,6 @@ class Config:
     # --- update program (speed only: the same arithmetic, see docs/performance.md) -------
     update_unroll: int = 1  # unroll factor of the scan over delay cycles (and the cycle's own critic steps when > 1)
     fused_adam: bool = False  # one Adam pass over each network's parameters flattened into one vector (optax.flatten)
-    # --- AutoExpectRL --------------------------------------------------------------------
-    arms: List[float] = field(default_factory=lambda: [0.2, 0.3, 0.4, 0.5])  # alpha of each head
-    eta: float = 0.2  # bandit step size
     # --- physics ---------------------------------------------------------------------------
     solver_iterations: Optional[int] = None  # MJX solver iterations (None: the env's documented default)
     ls_iterations: Optional[int] = None  # MJX line-search iterations (None: the env's default)
@@ -78,6 +76,12 @@ class Config:
     coordinator: Optional[str] = None  # HOST:PORT of process 0 of a multi-process run (jax.distributed); None: one process
     num_processes: Optional[int] = None  # processes of a multi-process run (None: one process)
     process_id: Optional[int] = None  # this process's index in 0..num_processes-1; process 0 writes the files
+
+
+@dataclass
+class Config(*reversed(algos_lib.field_classes()), _Common):
+    """The run configuration: the common keys above, then each registered algorithm's own keys
+    (``expectjax.algos.REGISTRY``), in registry order."""
 
 
 def _smoke() -> dict[str, Any]:
@@ -106,6 +110,8 @@ def _paper() -> dict[str, Any]:
 
 
 PRESETS: dict[str, Callable[[], dict[str, Any]]] = {"paper": _paper, "smoke": _smoke}
+for _entry in algos_lib.REGISTRY:
+    PRESETS.update(_entry.presets)
 FIELDS = tuple(f.name for f in dataclasses.fields(Config))
 
 
@@ -233,16 +239,9 @@ def validate(c: Config) -> None:
         raise ConfigError(f"env={c.env!r} is not known; accepted: {', '.join(names)}")
     if c.algo not in ALGOS:
         raise ConfigError(f"algo={c.algo!r} is not known; accepted: {', '.join(ALGOS)}")
-    if c.alpha is not None and c.algo != "expectrl":
-        raise ConfigError(
-            f"alpha applies to algo=expectrl only (td3 and td3_single use the L2 loss; auto uses arms=); "
-            f"got algo={c.algo} alpha={c.alpha}"
-        )
     if c.alpha is not None and not c.alpha:
         raise ConfigError("alpha must list at least one value in (0, 1), e.g. alpha=0.3 or alpha=0.2,0.3")
-    if not c.arms:
-        raise ConfigError("arms must list at least one alpha in (0, 1), e.g. arms=0.2,0.3,0.4,0.5")
-    for a in list(c.alpha or []) + list(c.arms):
+    for a in list(c.alpha or []):
         if not isinstance(a, (int, float)) or not 0.0 < float(a) < 1.0:
             raise ConfigError(f"alpha/arms values must lie in the open interval (0, 1); got {a!r}")
     if c.seeds < 1:
@@ -274,12 +273,6 @@ def validate(c: Config) -> None:
             f"dr=true needs a robust set (e.g. env={c.env}1..3): env={c.env!r} has no uncertainty set; "
             f"accepted: {', '.join(registry.SET_NAMES)}"
         )
-    if c.algo == "auto" and c.dr:
-        raise ConfigError(
-            "algo=auto with dr=true is refused: AutoExpectRL's bandit compares returns of consecutive "
-            "episodes, and with domain randomisation a return change mostly reflects the new physics "
-            "omega, not the head (paper, Section 4.4); use algo=expectrl dr=true instead"
-        )
     for k in ("ckpt_every", "eval_every"):
         if getattr(c, k) < 0:
             raise ConfigError(f"{k} must be >= 0 (0 disables); got {getattr(c, k)}")
@@ -291,6 +284,7 @@ def validate(c: Config) -> None:
         raise ConfigError(f"memory_limit_gb must be > 0; got {c.memory_limit_gb}")
     if c.chunk_steps % c.train_freq:
         raise ConfigError(f"chunk_steps ({c.chunk_steps}) must be a multiple of train_freq ({c.train_freq})")
+    algos_lib.get(c.algo).validate(c)  # the algorithm's own keys (expectjax/algos)
     _validate_devices(c)
 
 

@@ -116,18 +116,11 @@ def policy_fn(trainer) -> Callable:
 
 
 def value_fn(trainer) -> Callable:
-    """``(critic_params, actor_params, obs, head) -> (q_first, q_min)``: the critics' values of
-    the deterministic action of ``head`` at ``obs`` (one observation): critic 0 (TD3's Q1) and
-    the minimum over critics, both of the critic head ``head``."""
-    from expectjax import networks
-
-    def q(critic_params, actor_params, obs, head):
-        a = trainer.act(actor_params, obs, head)  # (A,) in [-1, 1], the critic's action space
-        qs = networks.apply_critics(trainer.critic, critic_params, obs, a)  # (C, H)
-        qh = jnp.take(qs, head, axis=-1)  # (C,)
-        return qh[0], jnp.min(qh)
-
-    return q
+    """``(critic_params, actor_params, obs, omega, head) -> (q_first, q_min)``: the critics'
+    values of the deterministic action of ``head`` at ``obs`` (one observation, played at
+    ``omega``): critic 0 (TD3's Q1) and the minimum over critics, both of the critic head
+    ``head`` (the algorithm's ``Learner.value``; M2TD3's critic reads omega)."""
+    return trainer.learner.value
 
 
 def value_horizon(gamma: float, tol: float = VALUE_TAIL) -> Optional[int]:
@@ -245,7 +238,7 @@ def _value_evaluator(env, act_slots, act_fn, value_fn, T: int, gamma: float) -> 
     VALUE_STATS per slot, accumulated in the loop's carry."""
     H = value_horizon(gamma)
     t_cut = 0 if H is None else max(T - H, 0)  # states t < t_cut count even if the episode is cut at T
-    q_slots = jax.vmap(value_fn, in_axes=(None, None, 0, None))
+    q_slots = jax.vmap(value_fn, in_axes=(None, None, 0, 0, None))
 
     def rollout(params, head, omegas, keys):
         actor_p, critic_p = params
@@ -259,7 +252,7 @@ def _value_evaluator(env, act_slots, act_fn, value_fn, T: int, gamma: float) -> 
 
         def body(carry):
             t, state, ret, alive, acc = carry
-            q1, qm = q_slots(critic_p, actor_p, state.obs, head)
+            q1, qm = q_slots(critic_p, actor_p, state.obs, state.info["omega"], head)
             nxt = jax.vmap(env.step)(state, act_slots(actor_p, state.obs, head))
             r = jnp.where(alive, nxt.reward, 0.0)  # where, not *: a NaN reward must not leak
             early = t < t_cut

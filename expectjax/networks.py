@@ -70,22 +70,26 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """Q-network: (obs (..., obs_dim), act (..., act_dim)) -> values (..., n_heads)."""
+    """Q-network: (obs (..., obs_dim), act (..., act_dim)[, omega (..., d)]) -> values (..., n_heads).
+
+    ``omega`` (M2TD3's omega-conditioned critic) is concatenated raw after the action, as in
+    the reference: concat[s, a, omega]."""
 
     hidden: Sequence[int]
     n_heads: int = 1
     weight_init: str = "flax"  # flax | torch (module docstring)
 
     @nn.compact
-    def __call__(self, obs, act):
-        h = _Body(self.hidden, self.weight_init)(jnp.concatenate([obs, act], axis=-1))
+    def __call__(self, obs, act, omega=None):
+        x = [obs, act] if omega is None else [obs, act, omega]
+        h = _Body(self.hidden, self.weight_init)(jnp.concatenate(x, axis=-1))
         return nn.Dense(self.n_heads, **dense_kwargs(self.weight_init, h.shape[-1]))(h)
 
 
-def init_critics(critic: Critic, key, n_critics: int, obs, act):
+def init_critics(critic: Critic, key, n_critics: int, obs, act, omega=None):
     """``n_critics`` independent parameter sets stacked on axis 0."""
     keys = jax.random.split(key, n_critics)
-    return jax.vmap(lambda k: critic.init(k, obs, act))(keys)
+    return jax.vmap(lambda k: critic.init(k, obs, act, omega))(keys)
 
 
 def apply_critics(critic: Critic, params, obs, act):

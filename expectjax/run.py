@@ -381,8 +381,9 @@ class Session:
 
         # sharding: the real runs' policies on the host (every process takes part in the gather),
         # evaluated by process 0 with its slots split over its own devices
-        actor, critic, heads = sharding.to_host(
-            (self.state.actor, self.state.critic, jax.vmap(self.trainer.policy_head)(self.state)))
+        actor, critic, heads = sharding.to_host((jax.vmap(self.trainer.policy_params)(self.state),
+                                                 jax.vmap(self.trainer.saved)(self.state)["critic"],
+                                                 jax.vmap(self.trainer.policy_head)(self.state)))
         if not self.is_main:
             return
         actor, critic, heads = jax.tree_util.tree_map(lambda x: np.asarray(x)[:len(self.specs)], (actor, critic, heads))
@@ -410,14 +411,13 @@ class Session:
         from expectjax import sharding
 
         # sharding: gathered on every process (a collective), written by process 0, real runs only
-        st = sharding.to_host((self.state.actor, self.state.critic, jax.vmap(self.trainer.policy_head)(self.state)))
+        st = sharding.to_host(jax.vmap(self.trainer.saved)(self.state))  # {"actor", "head", ...}: the algorithm's
         if not self.is_main:
             return
         n = len(self.specs)
-        self._final = jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], (st[0], st[2], st[1]))  # actor, head, critic
+        self._final = jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], (st["actor"], st["head"], st["critic"]))
         for s in self.specs:
-            actor, critic, head = jax.tree_util.tree_map(lambda x: np.asarray(x[s.index]), st)
-            blob = serialization.to_bytes({"actor": actor, "critic": critic, "head": head})
+            blob = serialization.to_bytes(jax.tree_util.tree_map(lambda x: np.asarray(x[s.index]), st))
             write_bytes_atomic(self.folder.params(s.index, s.name), blob)
 
     def evaluate_final(self, mesh=None) -> dict:

@@ -116,7 +116,7 @@ def bench_eval(env_name: str, points: int, episodes: int, hidden, chunk: int | N
         blob = serialization.msgpack_restore(Path(params_path).read_bytes())
         actor = jax.tree_util.tree_map(jnp.asarray, blob["actor"])
     else:
-        actor = st.actor
+        actor = tr.policy_params(st)
     times = []  # the first includes the compile of the chunk program; later ones are warm
     for _ in range(max(1, repeats)):
         t0 = time.perf_counter()

@@ -53,8 +53,8 @@ def probe(env_name: str, runs: int, hidden, extra: dict, repeats: int) -> dict:
             size=jnp.full((), cap, jnp.int32)))
 
     def learn(ts, key):  # training's own learning half (Trainer.learn), the critic loss kept
-        ts, (closs, _, _) = tr.learn(ts, key)
-        return ts, closs
+        ts, m = tr.learn(ts, key)
+        return ts, m["critic_loss"]
 
     t0 = time.perf_counter()
     init = jax.jit(jax.vmap(lambda k, a: fill(tr.init(k, a), jax.random.fold_in(k, 1))))

@@ -51,7 +51,7 @@ def _env_signature() -> dict:
 
 def groups(st) -> dict:
     """The state cut into named groups of arrays (leading axis: the runs)."""
-    ls = st  # the learner's own state
+    ls = st.learner
     rb = st.replay
     return {
         "actor": ls.actor,

@@ -23,8 +23,8 @@ def rollout(comp: Compiled, seed: int, n_steps: int, random_phase: bool):
         before = ts
         ts, (_, ret_sum, _) = step(ts, (key, jnp.bool_(random_phase)))
         ended = ts.ep_length == 0
-        rec = dict(omega=before.env_state.info["omega"], done=ended, head=before.head, head_prob=before.head_prob,
-                   ret_sum=ret_sum, bandit_w=ts.bandit.w)
+        rec = dict(omega=before.env_state.info["omega"], done=ended, head=before.slots.head, head_prob=before.slots.head_prob,
+                   ret_sum=ret_sum, bandit_w=ts.learner.bandit.w)
         return ts, rec
 
     ts, recs = jax.lax.scan(jax.jit(body), ts, jax.random.split(jax.random.key(seed + 100), n_steps))
@@ -80,7 +80,7 @@ def test_bandit_in_the_loop_is_the_papers_rule(auto1):
     b = bandit.init(4)
     for t in ends:
         b = bandit.update(b, int(r["head"][t, 0]), float(r["head_prob"][t, 0]), float(r["ret_sum"][t]), 0.2)
-    np.testing.assert_allclose(ts.bandit.w, b.w, rtol=1e-5)
+    np.testing.assert_allclose(ts.learner.bandit.w, b.w, rtol=1e-5)
     # the probability of the arm drawn after an episode is the softmax of the weights then
     for t in ends[:-1]:
         p = np.asarray(jax.nn.softmax(r["bandit_w"][t]))

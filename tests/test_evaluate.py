@@ -123,7 +123,7 @@ def test_value_bias_equals_python_loop():
                 s = reset(evaluate.episode_keys(key, 2)[e], jnp.asarray(om))
                 q1s, qms, rs, term = [], [], [], False
                 for t in range(T):
-                    q1, qm = qf(critic, a, s.obs, 0)
+                    q1, qm = qf(critic, a, s.obs, s.info["omega"], 0)
                     q1s.append(float(q1)), qms.append(float(qm))
                     s = step(s, act(a, s.obs, 0))
                     rs.append(float(s.reward))

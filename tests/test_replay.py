@@ -22,7 +22,7 @@ def test_insert_wraps_around():
 
 def test_sample_only_filled_entries():
     buf = replay.insert(replay.init(100, 1, 1), *_batch(1, 7))
-    _, _, rew, _, _ = replay.sample(buf, jax.random.key(0), 1000)
+    rew = replay.sample(buf, jax.random.key(0), 1000).rew
     assert set(np.asarray(rew).astype(int)) == set(range(1, 8))
 
 

@@ -32,10 +32,10 @@ def trained(toy_expectrl):
 
 def test_same_seed_identical_different_seed_differs(trained):
     st, _ = trained
-    a, b, c = take(st.actor, 0), take(st.actor, 1), take(st.actor, 2)
+    a, b, c = take(st.learner.actor, 0), take(st.learner.actor, 1), take(st.learner.actor, 2)
     assert tree_equal(a, b), "one seed must reproduce exactly"
     assert not any(np.allclose(x, y) for x, y in zip(leaves(a), leaves(c))), "vmapped seeds must differ"
-    assert tree_equal(take(st.critic, 0), take(st.critic, 1))
+    assert tree_equal(take(st.learner.critic, 0), take(st.learner.critic, 1))
 
 
 def test_reproduces_across_calls(toy_expectrl, trained):
@@ -45,7 +45,7 @@ def test_reproduces_across_calls(toy_expectrl, trained):
     again = toy_expectrl.start([0, 0, 1], [0.3, 0.3, 0.3])
     again, _ = toy_expectrl.chunk(again, 0, 12)
     again, _ = toy_expectrl.chunk(again, 12, 8)
-    assert tree_equal(st.actor, again.actor) and tree_equal(st.critic, again.critic)
+    assert tree_equal(st.learner.actor, again.learner.actor) and tree_equal(st.learner.critic, again.learner.critic)
 
 
 def test_chunk_compiles_once(toy_expectrl, trained):
@@ -61,16 +61,16 @@ def test_schedule_counts(trained):
     at it=10); 20 iterations -> 10 learning iterations x 100 gradient steps, delay 2."""
     st, _ = trained
     np.testing.assert_array_equal(st.steps, 2000)
-    np.testing.assert_array_equal(st.n_updates, 1000)
-    np.testing.assert_array_equal(st.n_actor_updates, 500)
+    np.testing.assert_array_equal(st.learner.n_updates, 1000)
+    np.testing.assert_array_equal(st.learner.n_actor_updates, 500)
     np.testing.assert_array_equal(st.replay.size, 2000)
 
 
 def test_no_update_during_warmup(toy_expectrl):
     st = toy_expectrl.start([3])
     st2, m = toy_expectrl.chunk(st, 0, 10)
-    assert int(st2.n_updates[0]) == 0
-    assert tree_equal(st.actor, st2.actor) and tree_equal(st.critic_targ, st2.critic_targ)
+    assert int(st2.learner.n_updates[0]) == 0
+    assert tree_equal(st.learner.actor, st2.learner.actor) and tree_equal(st.learner.critic_targ, st2.learner.critic_targ)
     assert np.isnan(np.asarray(m["critic_loss"])).all()
 
 
@@ -80,18 +80,18 @@ def test_policy_delay_and_polyak(toy_expectrl, trained):
     tr, tau = toy_expectrl.trainer, toy_expectrl.config.tau
     st = take(trained[0], 0)
     batch = replay.sample(st.replay, jax.random.key(5), 64)
-    s1, _ = jax.jit(tr.critic_step)(st, batch, jax.random.key(6))
-    assert not tree_equal(s1.critic, st.critic)
-    assert tree_equal(s1.actor, st.actor) and tree_equal(s1.actor_targ, st.actor_targ) and tree_equal(s1.critic_targ, st.critic_targ)
-    s2, _ = jax.jit(tr.actor_step)(s1, batch)
+    s1, _ = jax.jit(tr.learner.parts.critic_step)(st.learner, batch, jax.random.key(6))
+    assert not tree_equal(s1.critic, st.learner.critic)
+    assert tree_equal(s1.actor, st.learner.actor) and tree_equal(s1.actor_targ, st.learner.actor_targ) and tree_equal(s1.critic_targ, st.learner.critic_targ)
+    s2, _ = jax.jit(tr.learner.parts.actor_step)(s1, batch)
     assert not tree_equal(s2.actor, s1.actor)
     assert tree_equal(s2.critic, s1.critic)
     for new, old, online in [(s2.actor_targ, s1.actor_targ, s2.actor), (s2.critic_targ, s1.critic_targ, s2.critic)]:
         for n, o, p in zip(leaves(new), leaves(old), leaves(online)):
             np.testing.assert_allclose(n, (1 - tau) * o + tau * p, rtol=1e-6, atol=1e-7)
     # one update group = policy_delay critic steps + one actor step
-    s3, _ = jax.jit(tr.update_group)(st, jax.random.key(7))
-    assert int(s3.n_updates - st.n_updates) == 2 and int(s3.n_actor_updates - st.n_actor_updates) == 1
+    s3, _ = jax.jit(tr.learner.parts.update_group)(st.learner, st.replay, jax.random.key(7))
+    assert int(s3.n_updates - st.learner.n_updates) == 2 and int(s3.n_actor_updates - st.learner.n_actor_updates) == 1
 
 
 def _manual_q(critic, params, obs, act):
@@ -104,22 +104,22 @@ def test_targets_per_critic_kind(fixture, request):
     tr, c = comp.trainer, comp.config
     st = take(comp.start([0], [0.3]), 0)
     # make the target networks differ from the online ones, and twin critics differ from each other
-    st = st.replace(critic_targ=jax.tree_util.tree_map(lambda x: x * 1.5 + 0.01, st.critic_targ))
+    st = st.replace(learner=st.learner.replace(critic_targ=jax.tree_util.tree_map(lambda x: x * 1.5 + 0.01, st.learner.critic_targ)))
     k = jax.random.key(11)
     obs = jax.random.normal(jax.random.key(1), (8, 2))
     r = jnp.arange(8.0)
     term = jnp.array([0, 1, 0, 0, 1, 0, 0, 0], jnp.float32)
-    y = tr.targets(st, r, obs, term, k)
+    y = tr.learner.parts.targets(st.learner, r, obs, term, k)
     # by hand: smoothed target action per head, each target critic, min over critics
-    a_next = tr.actor.apply(st.actor_targ, obs)  # (B, H, A)
+    a_next = tr.actor.apply(st.learner.actor_targ, obs)  # (B, H, A)
     noise = jnp.clip(c.target_noise * jax.random.normal(k, a_next.shape), -c.target_noise_clip, c.target_noise_clip)
     a_next = jnp.clip(a_next + noise, -1, 1)
     H = a_next.shape[1]
-    n_crit = jax.tree_util.tree_leaves(st.critic_targ)[0].shape[0]
+    n_crit = jax.tree_util.tree_leaves(st.learner.critic_targ)[0].shape[0]
     assert n_crit == (2 if c.algo == "td3" else 1)
     assert H == (4 if c.algo == "auto" else 1)
     q = np.stack([
-        np.stack([np.asarray(tr.critic.apply(take(st.critic_targ, i), obs, a_next[:, d]))[:, d] for d in range(H)], axis=1)
+        np.stack([np.asarray(tr.learner.parts.critic.apply(take(st.learner.critic_targ, i), obs, a_next[:, d]))[:, d] for d in range(H)], axis=1)
         for i in range(n_crit)
     ])  # (C, B, H)
     expect = np.asarray(r)[:, None] + c.gamma * (1 - np.asarray(term))[:, None] * q.min(axis=0)
@@ -136,10 +136,10 @@ def test_auto_critic_loss_is_sum_of_head_losses(toy_auto):
     st = take(toy_auto.chunk(toy_auto.start([0]), 0, 11)[0], 0)
     batch = replay.sample(st.replay, jax.random.key(2), 64)
     k = jax.random.key(3)
-    _, (loss, _) = tr.critic_step(st, batch, k)
-    obs, a, r, nobs, term = batch
-    y = tr.targets(st, r, nobs, term, k)
-    q = tr.critic.apply(take(st.critic, 0), obs, a)
+    _, (loss, _) = tr.learner.parts.critic_step(st.learner, batch, k)
+    obs, a, r, nobs, term, _ = batch
+    y = tr.learner.parts.targets(st.learner, r, nobs, term, k)
+    q = tr.learner.parts.critic.apply(take(st.learner.critic, 0), obs, a)
     expect = sum(float(losses.critic_loss(q[:, d], y[:, d], "expectile", al)) for d, al in enumerate([0.2, 0.3, 0.4, 0.5]))
     assert float(loss) == pytest.approx(expect, rel=1e-5)
 
@@ -176,10 +176,10 @@ def test_short_run_learns(toy_expectrl):
         return jnp.mean(jax.vmap(ep)(jax.random.split(key, 32)))
 
     st = toy_expectrl.start([0, 1], [0.3, 0.3])
-    before = [float(score(take(st.actor, i), jax.random.key(9))) for i in range(2)]
+    before = [float(score(take(st.learner.actor, i), jax.random.key(9))) for i in range(2)]
     st, _ = toy_expectrl.chunk(st, 0, 30)
     st, m = toy_expectrl.chunk(st, 30, 30)
-    after = [float(score(take(st.actor, i), jax.random.key(9))) for i in range(2)]
+    after = [float(score(take(st.learner.actor, i), jax.random.key(9))) for i in range(2)]
     assert max(before) < 35, before  # doing nothing scores ~33: 1 - E[x^2] = 2/3 per step
     assert min(after) > 44, after
 

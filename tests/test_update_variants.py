@@ -17,7 +17,7 @@ def _train(compiled):
 
 
 def _params(st):
-    return jax.tree_util.tree_leaves((st.actor, st.critic, st.actor_targ, st.critic_targ))
+    return jax.tree_util.tree_leaves((st.learner.actor, st.learner.critic, st.learner.actor_targ, st.learner.critic_targ))
 
 
 @pytest.fixture(scope="module")
@@ -33,11 +33,11 @@ def test_variant_equals_plain_program(toy_expectrl, plain_run, variant):
     start = compiled.start(SEEDS, ALPHAS)
     plain_start = toy_expectrl.start(SEEDS, ALPHAS)
     assert compiled.chunk.lower(start, 0, ITERS).as_text() != toy_expectrl.chunk.lower(plain_start, 0, ITERS).as_text()
-    flat_opt = all(x.ndim <= 2 for x in jax.tree_util.tree_leaves(start.critic_opt))  # (runs, n_params) vectors
+    flat_opt = all(x.ndim <= 2 for x in jax.tree_util.tree_leaves(start.learner.critic_opt))  # (runs, n_params) vectors
     assert flat_opt == variant.get("fused_adam", False)
     st1, m1 = _train(compiled)
-    assert int(st1.n_updates[0]) == int(st0.n_updates[0]) == 400
-    assert int(st1.n_actor_updates[0]) == 200
+    assert int(st1.learner.n_updates[0]) == int(st0.learner.n_updates[0]) == 400
+    assert int(st1.learner.n_actor_updates[0]) == 200
     moved = max(float(np.max(np.abs(a - b))) for a, b in zip(_params(st0), _params(jax.device_get(plain_start))))
     assert moved > 1e-3  # training moved the parameters, so the equality below is not vacuous
     diff = max(float(np.max(np.abs(a - b))) for a, b in zip(_params(st0), _params(st1)))

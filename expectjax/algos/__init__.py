@@ -1,0 +1,149 @@
+"""The algorithm registry: ``algo=NAME`` -> the module that builds its learner, its own config
+keys, their validation and its presets.
+
+This module is import-light (no JAX): ``expectjax.config`` reads it to build the ``Config``
+dataclass and validate a command line. An algorithm is one module under ``expectjax/algos/``
+exposing ``make(config, env) -> Learner`` (see :mod:`expectjax.algos.base` for what a learner
+provides) plus one :class:`Entry` in :data:`REGISTRY`. docs/design.md walks through an example.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from typing import Any, Callable, List, Mapping, Optional
+
+__all__ = ["Entry", "REGISTRY", "NAMES", "get", "field_classes", "make_learner", "TD3Keys"]
+
+
+def _no_check(c: Any) -> None:
+    return None
+
+
+@dataclasses.dataclass(frozen=True)
+class Entry:
+    """One registered algorithm (one or more ``algo=`` names served by one module)."""
+
+    names: tuple[str, ...]  # the algo= values
+    module: str  # dotted module with make(config, env) -> Learner
+    summary: str  # one line for --help and docs
+    keys: Optional[type] = None  # a dataclass of the config keys only this algorithm reads (with defaults)
+    validate: Callable[[Any], None] = _no_check  # (Config) -> None; raises ConfigError naming the key
+    presets: Mapping[str, Callable[[], dict]] = dataclasses.field(default_factory=dict)  # preset= name -> overrides
+
+
+# ------------------------------------------------------------------------------- TD3 family
+@dataclasses.dataclass
+class TD3Keys:
+    # --- AutoExpectRL --------------------------------------------------------------------
+    arms: List[float] = dataclasses.field(default_factory=lambda: [0.2, 0.3, 0.4, 0.5])  # alpha of each head
+    eta: float = 0.2  # bandit step size
+
+
+def _validate_td3(c) -> None:
+    from expectjax.errors import ConfigError
+
+    if c.alpha is not None and c.algo != "expectrl":
+        raise ConfigError(
+            f"alpha applies to algo=expectrl only (td3 and td3_single use the L2 loss; auto uses arms=); "
+            f"got algo={c.algo} alpha={c.alpha}"
+        )
+    if not c.arms:
+        raise ConfigError("arms must list at least one alpha in (0, 1), e.g. arms=0.2,0.3,0.4,0.5")
+    for a in list(c.arms):
+        if not isinstance(a, (int, float)) or not 0.0 < float(a) < 1.0:
+            raise ConfigError(f"alpha/arms values must lie in the open interval (0, 1); got {a!r}")
+    if c.algo == "auto" and c.dr:
+        raise ConfigError(
+            "algo=auto with dr=true is refused: AutoExpectRL's bandit compares returns of consecutive "
+            "episodes, and with domain randomisation a return change mostly reflects the new physics "
+            "omega, not the head (paper, Section 4.4); use algo=expectrl dr=true instead"
+        )
+
+
+TD3_FAMILY = Entry(
+    names=("td3", "td3_single", "expectrl", "auto"),
+    module="expectjax.algos.td3",
+    summary="td3 (twin critics) | td3_single (one critic, L2) | expectrl (one critic, expectile) | auto (AutoExpectRL)",
+    keys=TD3Keys,
+    validate=_validate_td3,
+)
+
+# ------------------------------------------------------------------------------- M2TD3
+@dataclasses.dataclass
+class M2TD3Keys:
+    # --- M2TD3 / SoftM2TD3 (expectjax/algos/m2td3.py; defaults: the reference's) ------------
+    m2td3_omega_hats: int = 5  # N, the omega-hat estimates of the worst case
+    m2td3_omega_lr: float = 3e-4  # Adam step size of each omega-hat
+    m2td3_omega_std: float = 1.0  # omega exploration noise: sigma = this x (hi - lo) / 2
+    m2td3_omega_std_decay: Optional[bool] = None  # sigma decays linearly to 0.1 of itself over half the run (None: soft_m2td3 only)
+    m2td3_omega_target_noise: float = 0.2  # omega target smoothing: sigma = this x (hi - lo) / 2
+    m2td3_omega_target_clip: float = 0.5  # ... clipped to +- this x (hi - lo) / 2
+    m2td3_restart_distance: bool = True  # restart omega-hat_i when ||omega-hat_i - omega-hat_j||_1 <= m2td3_distance, i < j
+    m2td3_distance: float = 0.1
+    m2td3_restart_probability: bool = True  # restart omega-hat_k when p_k < m2td3_p_min
+    m2td3_p_min: float = 0.05
+    m2td3_timeouts_terminal: bool = True  # the reference stores time-outs as terminal (no bootstrap)
+    m2td3_fixed_reset: bool = True  # the reference re-seeds every training episode: one initial state per run
+    m2td3_clip_actions: bool = False  # the reference does not clip exploration actions (the physics clamps them)
+
+
+def _validate_m2td3(c) -> None:
+    from expectjax.envs.registry import SET_NAMES, TOY_ENV
+    from expectjax.errors import ConfigError
+
+    if c.env not in tuple(SET_NAMES) + (TOY_ENV,):
+        raise ConfigError(f"algo={c.algo} needs an uncertainty set: env={c.env!r} has none; accepted: "
+                          f"{', '.join(tuple(SET_NAMES) + (TOY_ENV,))}")
+    if c.dr:
+        raise ConfigError(f"algo={c.algo} draws omega itself (omega-hat and its noise); dr=true applies to the TD3 family only")
+    if c.alpha is not None:
+        raise ConfigError(f"alpha applies to algo=expectrl only; got algo={c.algo} alpha={c.alpha}")
+    if c.m2td3_omega_hats < 2:
+        raise ConfigError(f"m2td3_omega_hats must be >= 2 (a restart sets p_k to the mean of the others); got {c.m2td3_omega_hats}")
+    for k in ("m2td3_omega_lr", "m2td3_distance"):
+        if getattr(c, k) <= 0:
+            raise ConfigError(f"{k} must be > 0; got {getattr(c, k)}")
+    for k in ("m2td3_omega_std", "m2td3_omega_target_noise", "m2td3_omega_target_clip"):
+        if getattr(c, k) < 0:
+            raise ConfigError(f"{k} must be >= 0; got {getattr(c, k)}")
+    if not 0.0 <= c.m2td3_p_min < 1.0 / c.m2td3_omega_hats:
+        raise ConfigError(f"m2td3_p_min must lie in [0, 1/m2td3_omega_hats); got {c.m2td3_p_min}")
+
+
+def _m2td3_preset() -> dict:
+    """The reference's hyperparameters (§5 of the design notes); steps stays the caller's (the
+    reference trains 2M / 4M / 5M steps on 1- / 2- / 3-parameter sets)."""
+    return dict(hidden=[256, 256], batch_size=100, actor_lr=3e-4, critic_lr=3e-4, learning_starts=100_000,
+                buffer_size=1_000_000, gamma=0.99, tau=0.005, policy_delay=2, expl_noise=0.1, target_noise=0.2,
+                target_noise_clip=0.5, num_envs=1, train_freq=100, gradient_steps=100)
+
+
+M2TD3 = Entry(
+    names=("m2td3", "soft_m2td3"),
+    module="expectjax.algos.m2td3",
+    summary="m2td3 (max-min TD3 over the set, Tanabe et al. 2022) | soft_m2td3 (its p-weighted policy loss)",
+    keys=M2TD3Keys,
+    validate=_validate_m2td3,
+    presets={"m2td3": _m2td3_preset},
+)
+
+REGISTRY: tuple[Entry, ...] = (TD3_FAMILY, M2TD3)
+NAMES: tuple[str, ...] = tuple(n for e in REGISTRY for n in e.names)
+
+
+def get(name: str) -> Entry:
+    for e in REGISTRY:
+        if name in e.names:
+            return e
+    raise KeyError(name)
+
+
+def field_classes() -> tuple[type, ...]:
+    """The algorithms' key dataclasses, in registry order (``Config`` inherits them)."""
+    return tuple(e.keys for e in REGISTRY if e.keys is not None)
+
+
+def make_learner(config, env):
+    """The learner of ``config.algo`` on ``env`` (imports the algorithm's module)."""
+    return importlib.import_module(get(config.algo).module).make(config, env)

@@ -1,0 +1,69 @@
+"""What an algorithm gives the shared training loop: a :class:`Learner` of pure functions.
+
+The loop (``expectjax/train.py``, with the collector in ``expectjax/algos/collector.py``) owns
+what every off-policy algorithm here shares: the env slots, auto-reset, episode returns and
+lengths, the transition record, the on-device replay, the warm-up's uniform random actions, the
+iteration schedule, chunks and their metrics. The learner owns the rest, as Brax's agents do
+(acting shared, networks and losses per agent):
+
+=================  ==========================================================================
+``init``           ``(keys (2,), alpha) -> ls``: the learner state (networks, optimisers, ...)
+``init_slots``     ``(ls, key, n) -> slots``: per-env-slot state, leading axis n (e.g. the
+                   bandit arm of each slot's running episode; ``()`` if none)
+``explore``        ``(ls, slots, obs (n, O), key) -> act (n, A)``: the acting policy after the
+                   warm-up (the warm-up's uniform actions are the loop's)
+``end_episodes``   ``(ls, slots, done (n,), ep_return (n,), ep_length (n,), warmup, key) ->
+                   (ls, slots)``: after every env step; folds the episodes that ended into the
+                   learner (bandit, M2TD3's p and restarts) and gives the ended slots their
+                   next episode's state (slots where not done must come back unchanged)
+``sample_omega``   ``(ls, slots, key, n, warmup) -> omega (n, d)``: the physics parameter of the
+                   episodes that start now (used where a slot resets; the set's reference,
+                   DR's uniform draw, M2TD3's omega-hat draw)
+``update``         ``(ls, replay, key) -> (ls, {name: scalar})``: one iteration's gradient
+                   steps; the scalars' chunk means are logged under ``metric_names``
+``state_metrics``  ``(ls) -> {name: array}``: logged once per chunk (arm probabilities, ...)
+``params_finite``  ``(ls) -> bool``: the NaN guard's look at the parameters
+``act``            ``(actor_params, obs, head) -> action``: deterministic, in [-1, 1]
+``policy``         ``(ls) -> (actor_params, head)``: what evaluation plays
+``saved``          ``(ls) -> dict``: the final parameters written to ``params/run*.msgpack``
+                   (``actor``, ``head`` and ``critic``, which ``expectjax.evaluate`` reads)
+``value``          ``(critic_params, actor_params, obs, omega, head) -> (q_first, q_min)``: the
+                   critic's value of the evaluation action at one observation (the evaluation's
+                   value-bias diagnostic)
+=================  ==========================================================================
+
+Flags: ``store_omega`` (the replay keeps each transition's omega), ``timeouts_terminal``
+(time-outs stored as terminal, M2TD3's reference; else they bootstrap), ``fixed_reset`` (every
+episode starts from one initial state per run, M2TD3's reference re-seeding).
+
+Everything here is pure and unbatched over runs: the loop is vmapped over runs by the caller.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+__all__ = ["Learner"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Learner:
+    init: Callable
+    init_slots: Callable
+    explore: Callable
+    end_episodes: Callable
+    sample_omega: Callable
+    update: Callable
+    metric_names: tuple
+    state_metrics: Callable
+    params_finite: Callable
+    act: Callable
+    policy: Callable
+    saved: Callable
+    value: Callable
+    actor: Any  # the policy network module (flax): actor.init(key, obs) builds parameters for act
+    store_omega: bool
+    timeouts_terminal: bool
+    fixed_reset: bool
+    parts: Any  # the algorithm's own pure functions, for tests and probes (e.g. TD3's critic_step)

@@ -1,0 +1,243 @@
+"""The TD3 family as one learner: twin TD3, one-critic TD3, ExpectRL and AutoExpectRL.
+
+``algo=td3`` has two critics (min over them in the target), ``td3_single`` one L2 critic,
+``expectrl`` one expectile critic at level alpha (paper Eq. 3), ``auto`` a 4-head expectile
+actor and critic whose acting head is drawn per episode by an exponential-weights bandit (paper
+Sec. 3.5). With ``num_envs = 1`` the updates are SB3's TD3 of the paper: an actor step and target
+update after every ``policy_delay``-th critic step. ``dr=true`` draws omega ~ U(set) at every
+episode reset; otherwise episodes play at the set's reference omega.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from expectjax import bandit as bandit_lib
+from expectjax import losses, networks, replay
+from expectjax.algos.base import Learner
+
+__all__ = ["LearnerState", "Slots", "make", "n_critics", "critic_kind", "n_heads"]
+
+
+def n_critics(algo: str) -> int:
+    return 2 if algo == "td3" else 1
+
+
+def critic_kind(algo: str) -> str:
+    return "expectile" if algo in ("expectrl", "auto") else "l2"
+
+
+def n_heads(config) -> int:
+    return len(config.arms) if config.algo == "auto" else 1
+
+
+@struct.dataclass
+class LearnerState:
+    actor: Any
+    critic: Any  # n_critics parameter sets stacked on axis 0
+    actor_targ: Any
+    critic_targ: Any
+    actor_opt: Any
+    critic_opt: Any
+    bandit: bandit_lib.Bandit
+    alphas: jax.Array  # (n_heads,) expectile level of each critic head (0.5 for L2 critics: unused)
+    n_updates: jax.Array  # () critic gradient steps
+    n_actor_updates: jax.Array  # () actor steps = target updates
+
+
+@struct.dataclass
+class Slots:
+    head: jax.Array  # (num_envs,) int32: acting head of the running episode (bandit arm)
+    head_prob: jax.Array  # (num_envs,) its probability when drawn
+
+
+@dataclasses.dataclass(frozen=True)
+class Parts:
+    """TD3's own pure functions (tests and probes call them on one run's learner state)."""
+
+    critic: networks.Critic
+    targets: Callable  # (ls, r, next_obs, term, key) -> (B, n_heads) TD targets
+    critic_step: Callable  # (ls, batch, key) -> (ls, (loss, q))
+    actor_step: Callable  # (ls, batch) -> (ls, loss): actor step + polyak of both targets
+    update_group: Callable  # (ls, replay, key) -> (ls, (closs, aloss, q)): one delay cycle
+
+
+def make(config, env) -> Learner:
+    c = config
+    H = n_heads(c)
+    C = n_critics(c.algo)
+    kind = critic_kind(c.algo)
+    obs_dim, act_dim = env.observation_size, env.action_size
+    actor = networks.Actor(tuple(c.hidden), act_dim, H, weight_init=c.init)
+    critic = networks.Critic(tuple(c.hidden), H, weight_init=c.init)
+    actor_tx = optax.adam(c.actor_lr)
+    critic_tx = optax.adam(c.critic_lr)
+    if c.fused_adam:  # elementwise Adam on one concatenated vector: the same numbers, fewer kernels
+        actor_tx, critic_tx = optax.flatten(actor_tx), optax.flatten(critic_tx)
+    uset = env.uset
+    n_groups = c.gradient_steps // c.policy_delay
+
+    def act(actor_params, obs, head):
+        """Deterministic action of ``head`` for a batch of observations."""
+        a = actor.apply(actor_params, obs)  # (..., H, A)
+        return jnp.take_along_axis(a, jnp.broadcast_to(head, a.shape[:-2])[..., None, None], axis=-2)[..., 0, :]
+
+    def draw_heads(b, key, n):
+        if H == 1:
+            return jnp.zeros((n,), jnp.int32), jnp.ones((n,), jnp.float32)
+        heads, p = jax.vmap(lambda k: bandit_lib.draw(b, k))(jax.random.split(key, n))
+        return heads.astype(jnp.int32), p
+
+    def init(keys, alpha) -> LearnerState:
+        k_actor, k_critic = keys[0], keys[1]
+        dummy_obs = jnp.zeros((obs_dim,), jnp.float32)
+        dummy_act = jnp.zeros((act_dim,), jnp.float32)
+        actor_params = actor.init(k_actor, dummy_obs)
+        critic_params = networks.init_critics(critic, k_critic, C, dummy_obs, dummy_act)
+        if c.algo == "auto":
+            alphas = jnp.asarray(c.arms, jnp.float32)
+        else:
+            alphas = jnp.full((1,), alpha, jnp.float32)
+        return LearnerState(
+            actor=actor_params,
+            critic=critic_params,
+            actor_targ=actor_params,
+            critic_targ=critic_params,
+            actor_opt=actor_tx.init(actor_params),
+            critic_opt=critic_tx.init(critic_params),
+            bandit=bandit_lib.init(H),
+            alphas=alphas,
+            n_updates=jnp.zeros((), jnp.int32),
+            n_actor_updates=jnp.zeros((), jnp.int32),
+        )
+
+    def init_slots(ls: LearnerState, key, n) -> Slots:
+        heads, head_prob = draw_heads(ls.bandit, key, n)
+        return Slots(head=heads, head_prob=head_prob)
+
+    # ---------------------------------------------------------------- acting
+    def explore(ls: LearnerState, slots: Slots, obs, key):
+        a = act(ls.actor, obs, slots.head)
+        return jnp.clip(a + c.expl_noise * jax.random.normal(key, a.shape), -1.0, 1.0)
+
+    def end_episodes(ls: LearnerState, slots: Slots, done, ep_return, ep_length, warmup, key):
+        b = ls.bandit
+        if H > 1:  # the warm-up's random actions say nothing about the heads
+            b = bandit_lib.update_many(b, slots.head, slots.head_prob, ep_return, done & ~warmup, c.eta)
+        new_heads, new_p = draw_heads(b, key, done.shape[0])
+        slots = Slots(head=jnp.where(done, new_heads, slots.head), head_prob=jnp.where(done, new_p, slots.head_prob))
+        return ls.replace(bandit=b), slots
+
+    def sample_omega(ls, slots, key, n, warmup):
+        if c.dr:
+            return uset.sample(key, n)
+        return jnp.broadcast_to(jnp.asarray(uset.reference, jnp.float32), (n, len(uset.reference)))
+
+    # ---------------------------------------------------------------- updates
+    def targets(ls: LearnerState, r, next_obs, term, key):
+        """TD3 targets per head (B, H): target policy smoothing, min over the target critics
+        (twin TD3; a no-op with one critic), head d bootstrapping from target actor head d."""
+        a_next = actor.apply(ls.actor_targ, next_obs)  # (B, H, A)
+        noise = jnp.clip(c.target_noise * jax.random.normal(key, a_next.shape), -c.target_noise_clip, c.target_noise_clip)
+        a_next = jnp.clip(a_next + noise, -1.0, 1.0)
+        q_next = jax.vmap(lambda p: networks.q_per_head(critic, p, next_obs, a_next))(ls.critic_targ)  # (C, B, H)
+        return losses.td_target(r[:, None], term[:, None], jnp.min(q_next, axis=0), c.gamma)
+
+    def critic_step(ls: LearnerState, batch: replay.Transition, key):
+        y = targets(ls, batch.rew, batch.next_obs, batch.term, key)  # (B, H)
+
+        def loss_fn(params):
+            q = networks.apply_critics(critic, params, batch.obs, batch.act)  # (C, B, H)
+            per_head = jax.vmap(  # over critics, then heads
+                jax.vmap(lambda q_h, y_h, al: losses.critic_loss(q_h, y_h, kind, al), in_axes=(1, 1, 0)),
+                in_axes=(0, None, None),
+            )(q, y, ls.alphas)
+            return jnp.sum(per_head), jnp.mean(q)
+
+        (loss, q_mean), grads = jax.value_and_grad(loss_fn, has_aux=True)(ls.critic)
+        updates, opt = critic_tx.update(grads, ls.critic_opt, ls.critic)
+        ls = ls.replace(critic=optax.apply_updates(ls.critic, updates), critic_opt=opt, n_updates=ls.n_updates + 1)
+        return ls, (loss, q_mean)
+
+    def actor_step(ls: LearnerState, batch: replay.Transition):
+        obs = batch.obs
+        critic0 = jax.tree_util.tree_map(lambda x: x[0], ls.critic)
+
+        def loss_fn(params):
+            q = networks.q_per_head(critic, critic0, obs, actor.apply(params, obs))  # (B, H)
+            return jnp.sum(jax.vmap(losses.actor_loss, in_axes=1)(q))
+
+        loss, grads = jax.value_and_grad(loss_fn)(ls.actor)
+        updates, opt = actor_tx.update(grads, ls.actor_opt, ls.actor)
+        actor_params = optax.apply_updates(ls.actor, updates)
+        ls = ls.replace(
+            actor=actor_params,
+            actor_opt=opt,
+            actor_targ=optax.incremental_update(actor_params, ls.actor_targ, c.tau),
+            critic_targ=optax.incremental_update(ls.critic, ls.critic_targ, c.tau),
+            n_actor_updates=ls.n_actor_updates + 1,
+        )
+        return ls, loss
+
+    def update_group(ls: LearnerState, rb: replay.Replay, key):
+        """One delay cycle: policy_delay critic steps, the last one followed by the actor step
+        and the target updates (SB3's ``n_updates % policy_delay == 0``)."""
+        keys = jax.random.split(key, (c.policy_delay, 2))
+
+        def one(ls, k):
+            batch = replay.sample(rb, k[0], c.batch_size)
+            ls, (loss, q) = critic_step(ls, batch, k[1])
+            return ls, (batch, loss, q)
+
+        ls, (batches, closs, q) = jax.lax.scan(one, ls, keys, unroll=c.update_unroll > 1)  # True: the whole cycle
+        last = jax.tree_util.tree_map(lambda x: x[-1], batches)
+        ls, aloss = actor_step(ls, last)
+        return ls, (jnp.mean(closs), aloss, jnp.mean(q))
+
+    def update(ls: LearnerState, rb: replay.Replay, key):
+        ls, (closs, aloss, q) = jax.lax.scan(lambda ls, k: update_group(ls, rb, k), ls, jax.random.split(key, n_groups),
+                                             unroll=max(1, min(c.update_unroll, n_groups)))
+        return ls, {"critic_loss": jnp.mean(closs), "actor_loss": jnp.mean(aloss), "q": jnp.mean(q)}
+
+    def policy(ls: LearnerState):
+        return ls.actor, (bandit_lib.best_arm(ls.bandit) if H > 1 else jnp.zeros((), jnp.int32))
+
+    def value(critic_params, actor_params, obs, omega, head):
+        a = act(actor_params, obs, head)  # (A,) in [-1, 1], the critic's action space
+        qh = jnp.take(networks.apply_critics(critic, critic_params, obs, a), head, axis=-1)  # (C,)
+        return qh[0], jnp.min(qh)
+
+    def saved(ls: LearnerState):
+        return {"actor": ls.actor, "critic": ls.critic, "head": policy(ls)[1]}
+
+    return Learner(
+        init=init,
+        init_slots=init_slots,
+        explore=explore,
+        end_episodes=end_episodes,
+        sample_omega=sample_omega,
+        update=update,
+        metric_names=("critic_loss", "actor_loss", "q"),
+        state_metrics=lambda ls: {"arm_probs": bandit_lib.probs(ls.bandit)},
+        params_finite=lambda ls: _all_finite((ls.actor, ls.critic)),
+        act=act,
+        policy=policy,
+        saved=saved,
+        value=value,
+        actor=actor,
+        store_omega=False,
+        timeouts_terminal=False,
+        fixed_reset=False,
+        parts=Parts(critic=critic, targets=targets, critic_step=critic_step, actor_step=actor_step,
+                    update_group=update_group),
+    )
+
+
+def _all_finite(tree) -> jax.Array:
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]))

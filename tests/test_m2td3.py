@@ -1,0 +1,304 @@
+"""M2TD3's update against a small independent numpy reference on fixed batches, its restart rules
+on hand-built cases, the slot-order fold, and a short learning run (toy env, seconds to compile)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import Compiled, toy_config
+from expectjax import replay
+from expectjax.algos import m2td3
+
+N = 5
+
+
+def take(tree, i):
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+def leaves(tree):
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+
+
+def same(a, b):
+    return all(np.array_equal(x, y) for x, y in zip(leaves(a), leaves(b)))
+
+
+# --------------------------------------------------------------------- numpy reference networks
+def np_mlp(params, x):
+    """flax Dense stack with ReLU between layers: x @ kernel + bias."""
+    layers = params["params"]
+    body = layers["_Body_0"]
+    names = sorted(body, key=lambda n: int(n.split("_")[1]))
+    for n in names:
+        x = np.maximum(x @ np.asarray(body[n]["kernel"], np.float64) + np.asarray(body[n]["bias"], np.float64), 0.0)
+    last = layers["Dense_0"]
+    return x @ np.asarray(last["kernel"], np.float64) + np.asarray(last["bias"], np.float64)
+
+
+def np_q(critic_params, i, obs, act, omega):
+    return np_mlp(take(critic_params, i), np.concatenate([obs, act, omega], -1))[:, 0]
+
+
+def np_mu(actor_params, obs):
+    return np.tanh(np_mlp(actor_params, obs))
+
+
+def np_omega_hat(logits, lo, hi):
+    return lo + (hi - lo) / (1.0 + np.exp(-np.asarray(logits, np.float64)))
+
+
+@pytest.fixture(scope="module")
+def toy_m2td3():
+    return Compiled(toy_config(algo="m2td3", learning_starts=500, m2td3_fixed_reset=False))
+
+
+@pytest.fixture(scope="module")
+def trained(toy_m2td3):
+    """Two runs, 8 iterations: 5 warm-up, 3 learning (300 gradient steps)."""
+    st = toy_m2td3.start([0, 1])
+    st, m = toy_m2td3.chunk(st, 0, 8)
+    return jax.device_get(st), jax.device_get(m)
+
+
+def _batch(st, key=5, size=64):
+    return replay.sample(st.replay, jax.random.key(key), size)
+
+
+def test_critic_target_with_omega_smoothing(toy_m2td3, trained):
+    """y = r + gamma (1 - done) min_i Q'_i(s', clip(mu'(s') + eps_a), clip(omega + eps_w, lo, hi)),
+    eps_a ~ clip(N(0, 0.2^2), +-0.5), eps_w ~ clip(N(0, (0.2 D/2)^2), +-0.5 D/2)."""
+    c, parts = toy_m2td3.config, toy_m2td3.trainer.learner.parts
+    st = take(trained[0], 0)
+    ls = st.learner.replace(critic_targ=jax.tree_util.tree_map(lambda x: x * 1.3 + 0.01, st.learner.critic_targ))
+    b = _batch(st)
+    term = np.zeros(64, np.float32)
+    term[::7] = 1.0
+    key = jax.random.key(11)
+    y = np.asarray(parts.targets(ls, b.rew, b.next_obs, jnp.asarray(term), b.omega, key))
+    # the same draws, by hand
+    k_a, k_w = jax.random.split(key)
+    lo, hi = np.asarray(parts.lo, np.float64), np.asarray(parts.hi, np.float64)
+    half = (hi - lo) / 2
+    eps_a = np.clip(0.2 * np.asarray(jax.random.normal(k_a, (64, 1))), -0.5, 0.5)
+    eps_w = np.clip(0.2 * half * np.asarray(jax.random.normal(k_w, (64, 1))), -0.5 * half, 0.5 * half)
+    nobs, om = np.asarray(b.next_obs, np.float64), np.asarray(b.omega, np.float64)
+    a2 = np.clip(np_mu(ls.actor_targ, nobs) + eps_a, -1, 1)
+    om2 = np.clip(om + eps_w, lo, hi)
+    assert (om2 != om).mean() > 0.9 and ((om2 == lo) | (om2 == hi)).any() is not None
+    q = np.minimum(np_q(ls.critic_targ, 0, nobs, a2, om2), np_q(ls.critic_targ, 1, nobs, a2, om2))
+    expect = np.asarray(b.rew) + c.gamma * (1 - term) * q
+    np.testing.assert_allclose(y, expect, rtol=2e-5, atol=2e-5)
+    # the critic sees omega: another omega in the batch gives other targets
+    y_other = np.asarray(parts.targets(ls, b.rew, b.next_obs, jnp.asarray(term), b.omega * 0 + parts.lo, key))
+    assert not np.allclose(y_other, y)
+
+
+def test_argmin_ties_go_to_the_largest_index():
+    assert int(m2td3.argmin_last(jnp.array([3.0, 1.0, 2.0, 1.0, 5.0]))) == 3
+    assert int(m2td3.argmin_last(jnp.array([0.0, 0.0, 0.0]))) == 2
+    assert int(m2td3.argmin_last(jnp.array([2.0, -1.0, 0.0]))) == 1
+
+
+def test_actor_step_moves_the_right_parameters(toy_m2td3, trained):
+    """From one state: k* = argmin_k mean_b Q1(s, mu(s), omega_hat_k) (numpy); the actor moves by
+    Adam on -J_{k*} and W_{k*} by its own Adam on mean_b Q1(s, sg(mu(s)), omega_hat_{k*}), both
+    from the pre-update state; the other W rows and their Adam states stay; the critic stays;
+    p <- (1 - c) p + c onehot(k*); both targets are polyak-averaged."""
+    c, parts = toy_m2td3.config, toy_m2td3.trainer.learner.parts
+    st = take(trained[0], 0)
+    ls = st.learner
+    b = _batch(st, 7)
+    new, (aloss, k_star, j) = jax.jit(parts.actor_step)(ls, b)
+    lo, hi = np.asarray(parts.lo, np.float64), np.asarray(parts.hi, np.float64)
+    obs = np.asarray(b.obs, np.float64)
+    om = np_omega_hat(ls.logits, lo, hi)
+    a = np_mu(ls.actor, obs)
+    J = np.array([np_q(ls.critic, 0, obs, a, np.broadcast_to(om[k], (64, 1))).mean() for k in range(N)])
+    np.testing.assert_allclose(j, J, rtol=1e-5, atol=1e-5)
+    k = int(N - 1 - np.argmin(J[::-1]))
+    assert int(k_star) == k
+    assert float(aloss) == pytest.approx(-J[k], rel=1e-5, abs=1e-5)
+    # the omega-hat step: only row k* (logits and its Adam moments and count)
+    moved = np.any(np.asarray(new.logits) != np.asarray(ls.logits), axis=-1)
+    np.testing.assert_array_equal(moved, np.arange(N) == k)
+    for x_new, x_old in zip(leaves(new.logits_opt), leaves(ls.logits_opt)):
+        rows = x_new.reshape(N, -1) != x_old.reshape(N, -1)
+        assert not rows[np.arange(N) != k].any()
+    # it descends Q1 in omega: omega_hat_{k*} moves against dQ1/domega (finite difference, numpy)
+    h = 1e-3
+    dq = (np_q(ls.critic, 0, obs, a, np.full((64, 1), om[k, 0] + h)).mean()
+          - np_q(ls.critic, 0, obs, a, np.full((64, 1), om[k, 0] - h)).mean()) / (2 * h)
+    step = np_omega_hat(new.logits, lo, hi)[k, 0] - om[k, 0]
+    assert np.sign(step) == -np.sign(dq)
+    # simultaneous: the actor's step is Adam's first step on the gradient at the pre-update omega-hat
+    assert same(new.critic, ls.critic)
+    assert not same(new.actor, ls.actor)
+    w_pre = jnp.asarray(m2td3.omega_hat(ls.logits, parts.lo, parts.hi)[k])
+    g = jax.grad(lambda prm: -jnp.mean(parts.critic.apply(take(ls.critic, 0), b.obs,
+                                                          toy_m2td3.trainer.act(prm, b.obs, 0),
+                                                          jnp.broadcast_to(w_pre, (64, 1)))[:, 0]))(ls.actor)
+    import optax
+    tx = optax.adam(c.actor_lr)
+    upd, _ = tx.update(g, ls.actor_opt, ls.actor)
+    for x, y in zip(leaves(new.actor), leaves(optax.apply_updates(ls.actor, upd))):
+        np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
+    # p and the targets
+    cc = 1.0 / float(ls.last_length)
+    np.testing.assert_allclose(new.p, (1 - cc) * np.asarray(ls.p) + cc * (np.arange(N) == k), rtol=1e-6)
+    for n_, o, p in zip(leaves(new.critic_targ), leaves(ls.critic_targ), leaves(new.critic)):
+        np.testing.assert_allclose(n_, (1 - c.tau) * o + c.tau * p, rtol=1e-6, atol=1e-7)
+    for n_, o, p in zip(leaves(new.actor_targ), leaves(ls.actor_targ), leaves(new.actor)):
+        np.testing.assert_allclose(n_, (1 - c.tau) * o + c.tau * p, rtol=1e-6, atol=1e-7)
+
+
+def test_ties_in_the_loop_pick_the_last_omega_hat(toy_m2td3, trained):
+    """A critic blind to omega (its omega weights zeroed) gives every J_k the same value: k* = N-1."""
+    parts = toy_m2td3.trainer.learner.parts
+    st = take(trained[0], 0)
+    ls = st.learner
+    kern = ls.critic["params"]["_Body_0"]["Dense_0"]["kernel"]  # (2, obs + act + omega, width)
+    kern = kern.at[:, -1, :].set(0.0)
+    critic = jax.tree_util.tree_map(lambda x: x, ls.critic)
+    critic["params"]["_Body_0"]["Dense_0"]["kernel"] = kern
+    _, (_, k_star, j) = jax.jit(parts.actor_step)(ls.replace(critic=critic), _batch(st, 8))
+    assert np.all(np.asarray(j) == np.asarray(j)[0])
+    assert int(k_star) == N - 1
+
+
+def test_critic_step_moves_the_critic_only(toy_m2td3, trained):
+    parts = toy_m2td3.trainer.learner.parts
+    ls = take(trained[0], 0).learner
+    new, _ = jax.jit(parts.critic_step)(ls, _batch(take(trained[0], 0), 9), jax.random.key(3))
+    assert not same(new.critic, ls.critic)
+    for f in ("actor", "actor_targ", "critic_targ", "logits", "logits_opt", "p"):
+        assert same(getattr(new, f), getattr(ls, f)), f
+
+
+# --------------------------------------------------------------------- restarts, hand-built
+LO, HI = jnp.array([0.5]), jnp.array([3.0])
+
+
+def _logits_for(omegas):
+    y = (np.asarray(omegas, np.float64) - 0.5) / 2.5
+    return jnp.asarray(np.log(y / (1 - y)), jnp.float32)[:, None]
+
+
+def _fresh():
+    import optax
+    return jax.vmap(optax.adam(3e-4).init)(jnp.zeros((N, 1)))
+
+
+def _np_restart_p(p, order):
+    p = list(map(float, p))
+    for k in order:
+        p[k] = (sum(p) - p[k]) / (N - 1)
+    return np.array(p)
+
+
+def test_distance_restarts_in_combinations_order_with_duplicates():
+    """omega_hat = [1.0, 1.05, 1.08, 2.0, 2.9]: pairs (0,1), (0,2), (1,2) are within 0.1 (L1), so
+    the list is [0, 0, 1]: omega_hat_0 is restarted twice, 1 once, and p follows the rule in
+    sequence; the probability rule is off here."""
+    logits = _logits_for([1.0, 1.05, 1.08, 2.0, 2.9])
+    p = jnp.array([0.3, 0.1, 0.2, 0.25, 0.15])
+    opt = jax.tree_util.tree_map(lambda x: x + 1, _fresh())  # "used" Adam states
+    new_l, new_opt, new_p, counts = m2td3.restarts(logits, opt, p, jax.random.key(0), LO, HI, _fresh(),
+                                                   distance=True, probability=False, threshold=0.1, p_min=0.05)
+    np.testing.assert_array_equal(counts, [3, 0])
+    np.testing.assert_allclose(new_p, _np_restart_p(p, [0, 0, 1]), rtol=1e-6)
+    changed = np.asarray(new_l[:, 0] != logits[:, 0])
+    np.testing.assert_array_equal(changed, [True, True, False, False, False])
+    for x_new, x_old, x_fresh in zip(leaves(new_opt), leaves(opt), leaves(_fresh())):
+        np.testing.assert_array_equal(x_new[:2], x_fresh[:2])
+        np.testing.assert_array_equal(x_new[2:], x_old[2:])
+    om = np.asarray(m2td3.omega_hat(new_l, LO, HI))
+    assert (om >= 0.5).all() and (om <= 3.0).all()
+
+
+def test_probability_restarts_after_distance_in_ascending_order():
+    """p = [0.5, 0.02, 0.3, 0.04, 0.14], omega-hats far apart: 1 and 3 restart (p < 0.05), in that
+    order: p_1 = (0.5 + 0.3 + 0.04 + 0.14) / 4, then p_3 from the updated p."""
+    logits = _logits_for([0.7, 1.2, 1.8, 2.4, 2.9])
+    p = jnp.array([0.5, 0.02, 0.3, 0.04, 0.14])
+    new_l, _, new_p, counts = m2td3.restarts(logits, _fresh(), p, jax.random.key(1), LO, HI, _fresh(),
+                                             distance=True, probability=True, threshold=0.1, p_min=0.05)
+    np.testing.assert_array_equal(counts, [0, 2])
+    np.testing.assert_allclose(new_p, _np_restart_p(p, [1, 3]), rtol=1e-6)
+    np.testing.assert_allclose(new_p[1], 0.245, rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(new_l[:, 0] != logits[:, 0]), [False, True, False, True, False])
+
+
+def test_probability_list_is_built_after_the_distance_restarts():
+    """omega_hat_0 and _1 coincide and p_0 = 0.01: the distance rule restarts 0 first (p_0 becomes
+    the mean of the others, >= 0.05), so the probability rule, listing after it, leaves 0 alone."""
+    logits = _logits_for([1.0, 1.0, 1.8, 2.4, 2.9])
+    p = jnp.array([0.01, 0.3, 0.3, 0.2, 0.19])
+    _, _, new_p, counts = m2td3.restarts(logits, _fresh(), p, jax.random.key(2), LO, HI, _fresh(),
+                                         distance=True, probability=True, threshold=0.1, p_min=0.05)
+    np.testing.assert_array_equal(counts, [1, 0])
+    np.testing.assert_allclose(new_p, _np_restart_p(p, [0]), rtol=1e-6)
+
+
+def test_init_rule_matches_the_reference():
+    key = jax.random.key(4)
+    w = m2td3.init_logits(key, LO, HI, (N,))
+    u = np.asarray(jax.random.uniform(key, (N, 1), minval=LO, maxval=HI), np.float64)
+    y = (u - 0.5) / 2.5
+    np.testing.assert_allclose(w, np.log(np.maximum(y / (1 - y), 1e-5)), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(m2td3.omega_hat(w, LO, HI), u, rtol=1e-5)
+
+
+# --------------------------------------------------------------------- episodes in the loop
+def test_episodes_fold_in_slot_order(toy_m2td3, trained):
+    """Three slots, slots 0 and 2 done at one step: the same as folding slot 0's episode, then
+    slot 2's, each with its own key (its length for c, the restarts, its k ~ p)."""
+    L, parts = toy_m2td3.trainer.learner, toy_m2td3.trainer.learner.parts
+    ls = take(trained[0], 0).learner.replace(p=jnp.array([0.5, 0.02, 0.3, 0.04, 0.14]))
+    slots = m2td3.Slots(centre=jnp.zeros((3, 1)), k=jnp.full((3,), -1, jnp.int32))
+    done = jnp.array([True, False, True])
+    lengths = jnp.array([17, 4, 50])
+    key = jax.random.key(5)
+    got, gslots = L.end_episodes(ls, slots, done, jnp.zeros(3), lengths, jnp.bool_(False), key)
+    keys = jax.random.split(key, 3)
+    want, c0, k0 = parts.end_episode(ls, lengths[0], jnp.bool_(False), keys[0])
+    want, c2, k2 = parts.end_episode(want, lengths[2], jnp.bool_(False), keys[2])
+    assert same(got, want)
+    np.testing.assert_array_equal(gslots.k, [int(k0), -1, int(k2)])
+    np.testing.assert_array_equal(gslots.centre[:, 0], [float(c0[0]), 0.0, float(c2[0])])
+    assert float(got.last_length) == 50.0
+    np.testing.assert_allclose(np.sum(got.p), 1.0, rtol=1e-6)  # renormalised
+    # in the warm-up: no restart, p untouched, the length still recorded
+    warm, wslots = L.end_episodes(ls, slots, done, jnp.zeros(3), lengths, jnp.bool_(True), key)
+    assert same(warm.p, ls.p) and same(warm.logits, ls.logits) and float(warm.last_length) == 50.0
+    np.testing.assert_array_equal(wslots.k, [-1, -1, -1])
+
+
+def test_omega_of_each_episode(toy_m2td3, trained):
+    """Warm-up: omega ~ U(set); afterwards clip(omega_hat_k + N(0, (D/2)^2), lo, hi) around the
+    slot's drawn omega-hat; the replay stores each transition's omega; time-outs are terminal."""
+    L = toy_m2td3.trainer.learner
+    ls = take(trained[0], 0).learner
+    slots = m2td3.Slots(centre=jnp.full((4000, 1), 2.0), k=jnp.zeros((4000,), jnp.int32))
+    key = jax.random.key(6)
+    om = np.asarray(L.sample_omega(ls, slots, key, 4000, jnp.bool_(False)))[:, 0]
+    z = np.asarray(jax.random.normal(jax.random.split(key)[1], (4000, 1)))[:, 0]
+    np.testing.assert_allclose(om, np.clip(2.0 + 1.25 * z, 0.5, 3.0), rtol=1e-6)
+    warm = np.asarray(L.sample_omega(ls, slots, key, 4000, jnp.bool_(True)))[:, 0]
+    assert 0.5 <= warm.min() < 0.6 and 2.9 < warm.max() <= 3.0
+    rb = take(trained[0], 0).replay
+    n = int(rb.size)
+    assert rb.omega.shape[-1] == 1 and len(np.unique(np.asarray(rb.omega[:n]))) > 10
+    # time-outs stored as terminal (the reference's quirk, the default): every 50th step of a slot ends
+    assert float(np.asarray(rb.term[:n]).sum()) >= (n // 4) // 50
+
+
+def test_m2td3_trains_and_logs(trained):
+    st, m = trained
+    assert np.isfinite(m["critic_loss"]).all() and m["finite"].all()
+    assert m["omega_hat"].shape == (2, N, 1) and m["omega_hat_p"].shape == (2, N)
+    np.testing.assert_allclose(np.sum(m["omega_hat_p"], -1), 1.0, rtol=1e-5)
+    assert int(st.learner.n_actor_updates[0]) == 150
+    assert (np.asarray(st.learner.worst_count).sum(-1) == 150).all()
+    assert not np.allclose(st.learner.logits[0], st.learner.logits[1])  # the seeds differ
