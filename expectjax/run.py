@@ -172,6 +172,141 @@ def plan_memory(c: Config, abstract_state, n_runs: int) -> dict:
     return plan
 
 
+# ------------------------------------------------------------------------------ the run loop's sinks
+@dataclasses.dataclass(frozen=True)
+class ChunkReport:
+    """What one chunk hands to the sinks (after the host sync and the NaN guard)."""
+
+    step: int  # env steps per run after the chunk
+    prev_step: int  # ... before it
+    final: bool  # the run's last chunk
+    rows: list  # one dict per run: step, run, seed, alpha, time and every metric of the chunk (lists for vectors)
+    steps_per_s: float  # env steps per second over all runs, this session
+    mean_return: Optional[float]  # the mean over runs of each run's last finite episode return
+
+
+def metric_rows(specs, m: dict, step: int, elapsed: float) -> list:
+    """One row per run from the chunk's metrics (every key the algorithm returns but the guard's)."""
+    rows = []
+    for s in specs:
+        row = {"step": step, "run": s.index, "seed": s.seed, "alpha": s.alpha, "time": elapsed}
+        for k, v in m.items():
+            if k == "finite":
+                continue
+            v = np.asarray(v[s.index])
+            row[k] = v.tolist() if v.ndim else _finite_or_none(float(v))
+        rows.append(row)
+    return rows
+
+
+class Sink:
+    """A consumer of chunk reports; ``close`` runs once after the loop (also on an error)."""
+
+    def __call__(self, report: ChunkReport) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+
+class MetricsFile(Sink):
+    """metrics.jsonl: one line per (chunk, run)."""
+
+    def __init__(self, path: Path):
+        self.f = open(path, "a")
+
+    def __call__(self, report):
+        for row in report.rows:
+            self.f.write(json.dumps(row) + "\n")
+        self.f.flush()
+
+    def close(self):
+        self.f.close()
+
+
+class TensorBoard(Sink):
+    """Every scalar metric as ``RUN/name``; a vector metric as ``RUN/name/i`` per component
+    (flattened), whatever the algorithm logs."""
+
+    SKIP = ("step", "run", "seed", "alpha", "time")
+
+    def __init__(self, folder: Path):
+        from tensorboardX import SummaryWriter
+
+        self.writer = SummaryWriter(str(folder))
+
+    def __call__(self, report):
+        for row in report.rows:
+            name = f"seed{row['seed']}" + ("" if row["alpha"] is None else f"_alpha{row['alpha']:g}")
+            for k, v in row.items():
+                if k in self.SKIP or v is None:
+                    continue
+                if isinstance(v, list):
+                    flat = np.asarray(v, np.float64).ravel()
+                    if flat.size > 1:
+                        for i, x in enumerate(flat):
+                            if np.isfinite(x):
+                                self.writer.add_scalar(f"{name}/{k}/{i}", float(x), report.step)
+                    continue
+                self.writer.add_scalar(f"{name}/{k}", v, report.step)
+
+    def close(self):
+        self.writer.close()
+
+
+class ProgressBar(Sink):
+    def __init__(self, total: int, initial: int, n_runs: int, desc: str):
+        from tqdm.auto import tqdm
+
+        self.bar = tqdm(total=total, initial=initial, unit="step", desc=desc, dynamic_ncols=True)
+        self.last = initial
+
+    def __call__(self, report):
+        self.bar.update(report.step - self.last)
+        self.last = report.step
+        self.bar.set_postfix({"steps/s": f"{report.steps_per_s:,.0f}",
+                              "return": "-" if report.mean_return is None else f"{report.mean_return:.1f}"}, refresh=False)
+
+    def close(self):
+        self.bar.close()
+
+
+class Every(Sink):
+    """Calls ``fn(step)`` at the chunk boundary reaching each multiple of ``every`` env steps,
+    except after the last chunk (the final evaluation and checkpoint are the run's own)."""
+
+    def __init__(self, every: int, fn):
+        self.every, self.fn = every, fn
+
+    def __call__(self, report):
+        if report.step // self.every > report.prev_step // self.every and not report.final:
+            self.fn(report.step)
+
+
+class StopAfterChunks(Sink):
+    """Tests only (EXPECTJAX_TEST_STOP_AFTER_CHUNKS): a stop request after this many chunks, as a SIGTERM."""
+
+    def __init__(self, n: int):
+        self.n, self.seen = n, 0
+
+    def __call__(self, report):
+        self.seen += 1
+        if self.seen >= self.n:
+            _StopFlag.requested = True
+
+
+class KillAfterChunks(Sink):
+    """Tests only (EXPECTJAX_TEST_KILL_AFTER_CHUNKS): SIGKILL after this many chunks, as a crash."""
+
+    def __init__(self, n: int):
+        self.n, self.seen = n, 0
+
+    def __call__(self, report):
+        self.seen += 1
+        if self.seen >= self.n:
+            os.kill(os.getpid(), 9)
+
+
 class Session:
     """Everything impure of one invocation: the compiled program, the loop, the files."""
 
@@ -270,30 +405,43 @@ class Session:
                     f"{self.out} continues from it)" if good else "no checkpoint was written yet"
             raise NonFiniteError(f"non-finite loss or parameters in {names} at step {step}; stopped; {where}")
 
-    def train(self, progress: bool = True) -> dict:
-        from tqdm.auto import tqdm
+    def sinks(self, progress: bool) -> list:
+        """What each chunk's report goes to, in order (process 0 only, except checkpoints, whose
+        save is collective)."""
+        c = self.c
+        out: list = []
+        if self.is_main:
+            out.append(MetricsFile(self.folder.metrics))
+            if c.tensorboard:
+                out.append(TensorBoard(self.folder.tb))
+        if progress and self.is_main:
+            out.append(ProgressBar(self.trainer.iters_total * c.train_freq, self.it * c.train_freq, len(self.specs),
+                                   f"{c.env} {c.algo}"))
+        if c.eval_every:
+            out.append(Every(c.eval_every, self.evaluate_now))
+        if c.ckpt_every:
+            out.append(Every(c.ckpt_every, lambda step: self.save_checkpoint()))
+        kill_after = int(os.environ.get("EXPECTJAX_TEST_KILL_AFTER_CHUNKS", "0"))  # fault injection for tests
+        if kill_after:
+            out.append(KillAfterChunks(kill_after))
+        stop_after = int(os.environ.get("EXPECTJAX_TEST_STOP_AFTER_CHUNKS", "0"))  # a SIGTERM after N chunks, for tests
+        if stop_after:
+            out.append(StopAfterChunks(stop_after))
+        return out
 
+    def train(self, progress: bool = True) -> dict:
+        """The run loop: a chunk, the one host sync, the NaN guard, then every sink."""
         from expectjax import compile_cache, sharding
 
-        c, out, specs = self.c, self.out, self.specs
+        c, specs = self.c, self.specs
         total_iters = self.trainer.iters_total
         chunk_iters = c.chunk_steps // c.train_freq
-        writer = None
-        progress = progress and self.is_main  # sharding: only process 0 reports and writes
-        if c.tensorboard and self.is_main:
-            from tensorboardX import SummaryWriter
-
-            writer = SummaryWriter(str(self.folder.tb))
+        sinks = self.sinks(progress and self.is_main)  # sharding: only process 0 reports and writes
         last_return = np.full(len(specs), np.nan)
         t0, it_start = time.time(), self.it
         t_compiled = None
-        kill_after = int(os.environ.get("EXPECTJAX_TEST_KILL_AFTER_CHUNKS", "0"))  # fault injection for tests
-        stop_after = int(os.environ.get("EXPECTJAX_TEST_STOP_AFTER_CHUNKS", "0"))  # a SIGTERM after N chunks, for tests
         stopped = False
-        bar = tqdm(total=total_iters * c.train_freq, initial=self.it * c.train_freq, unit="step", disable=not progress,
-                   desc=f"{c.env} {c.algo}", dynamic_ncols=True)
-        n_chunks = 0
-        with open(self.folder.metrics if self.is_main else os.devnull, "a") as log:
+        try:
             while self.it < total_iters:
                 n = min(chunk_iters, total_iters - self.it)
                 self.state, m = self._chunk(self.state, self.it, n)
@@ -302,49 +450,22 @@ class Session:
                 step = (self.it + n) * c.train_freq
                 self.check_finite(m, step)
                 self.it += n
-                n_chunks += 1
                 if t_compiled is None:
                     t_compiled = time.time()
-                for s in specs:
-                    row = {"step": step, "run": s.index, "seed": s.seed, "alpha": s.alpha, "time": round(time.time() - t0, 3)}
-                    for k, v in m.items():
-                        if k == "finite":
-                            continue
-                        v = np.asarray(v[s.index])
-                        row[k] = v.tolist() if v.ndim else _finite_or_none(float(v))
-                    log.write(json.dumps(row) + "\n")
-                    if writer is not None:
-                        for k in ("return", "critic_loss", "actor_loss", "q"):
-                            if row[k] is not None:
-                                writer.add_scalar(f"{s.name}/{k}", row[k], step)
-                        if len(row["arm_probs"]) > 1:
-                            for d, p in enumerate(row["arm_probs"]):
-                                writer.add_scalar(f"{s.name}/arm_prob/{c.arms[d]:g}", p, step)
-                log.flush()
                 rets = np.asarray(m["return"], np.float64)
                 last_return = np.where(np.isfinite(rets), rets, last_return)
-                prev = step - n * c.train_freq
-                if c.eval_every and step // c.eval_every > prev // c.eval_every and self.it < total_iters:
-                    self.evaluate_now(step)
-                if c.ckpt_every and step // c.ckpt_every > prev // c.ckpt_every and self.it < total_iters:
-                    self.save_checkpoint()
-                if kill_after and n_chunks >= kill_after:
-                    os.kill(os.getpid(), 9)
-                if stop_after and n_chunks >= stop_after:
-                    _StopFlag.requested = True
-                bar.update(n * c.train_freq)
-                elapsed = max(time.time() - t0, 1e-9)
-                bar.set_postfix(
-                    {"steps/s": f"{(self.it - it_start) * c.train_freq * len(specs) / elapsed:,.0f}",
-                     "return": f"{np.nanmean(last_return):.1f}" if np.isfinite(last_return).any() else "-"},
-                    refresh=False,
-                )
-                if _StopFlag.requested and self.it < total_iters:
+                report = ChunkReport(step=step, prev_step=step - n * c.train_freq, final=self.it >= total_iters,
+                                     rows=metric_rows(specs, m, step, round(time.time() - t0, 3)),
+                                     steps_per_s=(self.it - it_start) * c.train_freq * len(specs) / max(time.time() - t0, 1e-9),
+                                     mean_return=float(np.nanmean(last_return)) if np.isfinite(last_return).any() else None)
+                for sink in sinks:
+                    sink(report)
+                if _StopFlag.requested and self.it < total_iters:  # SIGTERM: stop at this chunk boundary
                     stopped = True
                     break
-        bar.close()
-        if writer is not None:
-            writer.close()
+        finally:
+            for sink in sinks:
+                sink.close()
         self.save_checkpoint()  # the final state: resume of a finished run is a no-op
         wall = time.time() - t0
         done_steps = (self.it - it_start) * c.train_freq

@@ -79,7 +79,7 @@ def probe(env_name: str, runs: int, hidden, extra: dict, repeats: int) -> dict:
     # networks once; every policy_delay-th step adds the actor's 8 passes and the Polyak update
     # of both targets (read online, read target, write target). Activations and the replay
     # gather are left out: a floor, not a model.
-    n_critic, n_actor = (sum(x.size for x in jax.tree_util.tree_leaves(t)) // runs for t in (state.critic, state.actor))
+    n_critic, n_actor = (sum(x.size for x in jax.tree_util.tree_leaves(t)) // runs for t in (state.learner.critic, state.learner.actor))
     bytes_step = 4 * (8 * n_critic + (n_critic + n_actor) + (8 * n_actor + 3 * (n_actor + n_critic)) / c.policy_delay)
     return {
         "env": env_name, "runs": runs, "hidden": list(hidden), "batch_size": c.batch_size,

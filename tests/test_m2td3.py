@@ -159,7 +159,7 @@ def test_ties_in_the_loop_pick_the_last_omega_hat(toy_m2td3, trained):
     st = take(trained[0], 0)
     ls = st.learner
     kern = ls.critic["params"]["_Body_0"]["Dense_0"]["kernel"]  # (2, obs + act + omega, width)
-    kern = kern.at[:, -1, :].set(0.0)
+    kern = jnp.asarray(kern).at[:, -1, :].set(0.0)
     critic = jax.tree_util.tree_map(lambda x: x, ls.critic)
     critic["params"]["_Body_0"]["Dense_0"]["kernel"] = kern
     _, (_, k_star, j) = jax.jit(parts.actor_step)(ls.replace(critic=critic), _batch(st, 8))

@@ -153,7 +153,7 @@ HELPERS = textwrap.dedent(r"""
 
     # evaluation: the (point x episode) slots split over the devices give the same returns
     ev = evaluate.make_evaluator(s.env, evaluate.policy_fn(s.trainer))
-    actor = jax.tree_util.tree_map(lambda x: np.asarray(x)[:6], saved.actor)
+    actor = jax.tree_util.tree_map(lambda x: np.asarray(x)[:6], saved.learner.actor)
     heads = np.zeros(6, np.int32)
     om = np.concatenate([np.asarray(s.env.uset.grid(5)), np.asarray(s.env.uset.reference)[None]])
     key = jax.random.key(3)
@@ -170,7 +170,7 @@ HELPERS = textwrap.dedent(r"""
     out["eval_varies"] = bool(np.ptp(ref) > 1.0)
     # the value-estimation diagnostic's stats ((R, F, S) per chunk) split over the devices too
     evv = evaluate.make_evaluator(s.env, evaluate.policy_fn(s.trainer), value_fn=evaluate.value_fn(s.trainer), gamma=0.8)
-    critic = jax.tree_util.tree_map(lambda x: np.asarray(x)[:6], saved.critic)
+    critic = jax.tree_util.tree_map(lambda x: np.asarray(x)[:6], saved.learner.critic)
     (rv, sv), _ = evaluate.run_slots(evv, (actor, critic), heads, om, key, episodes=3, chunk_size=5)
     (rvs, svs), _ = evaluate.run_slots(evv, (actor, critic), heads, om, key, episodes=3, chunk_size=5, mesh=m)
     rel = lambda a, b: float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1.0)))  # noqa: E731
