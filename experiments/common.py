@@ -113,14 +113,16 @@ class Method:
     algo: str  # expectjax.run algo=
     dr: bool = False
     sweep: bool = False  # an alpha sweep (expectrl): the best alpha per metric is reported
+    preset: Optional[str] = None  # expectjax.run preset= (before the user's own overrides, which may change it)
 
 
 def train(folder: Path, env: str, m: Method, *, steps: int, seeds: int, alphas: Sequence[float],
           extra: Sequence[str] = (), progress: bool = True, dry_run: bool = False) -> Path:
     """Trains (env, method) into ``folder`` with ``python -m expectjax.run`` unless a finished
     folder with the same settings is there."""
-    args = [f"env={env}", f"algo={m.algo}", f"seeds={seeds}", f"steps={steps}", f"dr={str(m.dr).lower()}",
-            "tensorboard=false", f"progress={str(progress).lower()}", *extra]
+    args = ([f"preset={m.preset}"] if m.preset else []) + [
+        f"env={env}", f"algo={m.algo}", f"seeds={seeds}", f"steps={steps}", f"dr={str(m.dr).lower()}",
+        "tensorboard=false", f"progress={str(progress).lower()}", *extra]
     if m.sweep:
         args.append("alpha=" + ",".join(f"{a:g}" for a in alphas))
     cmd = [sys.executable, "-m", "expectjax.run", *args, f"out={folder}", "overwrite=true"]
@@ -380,11 +382,11 @@ def alpha_figure(env: str, metric: str, sweep_key: str, stats: dict, baselines: 
 def run_table(*, name: str, title: str, args, extra: Sequence[str], methods: Sequence[Method],
               columns: Sequence[tuple[str, str, str]], paper_table: dict, paper_methods: dict[str, str],
               metrics: Sequence[str], nominal_only: bool, steps_of, protocol_steps: str,
-              description: str, alpha_metrics: Sequence[str], paper_extra=None) -> dict:
+              description: str, alpha_metrics: Sequence[str], paper_extra=None, quoted: Sequence[str] = ()) -> dict:
     """The whole flow of one table (see the module docstring).
 
-    ``columns``: (header, method key, metric); a method key absent from ``methods`` (M2TD3) is
-    a paper-only column. ``paper_table[env][paper key]`` gives the paper's cell, with
+    ``columns``: (header, method key, metric); a method key absent from ``methods`` is a
+    paper-only column; a key in ``quoted`` shows the paper's cell on our row too, marked quoted. ``paper_table[env][paper key]`` gives the paper's cell, with
     ``paper_methods[method key] = paper key``; a cell is ``(mean, se)`` or ``{metric: (mean, se)}``
     (the paper's "mean" is our "average").
     """
@@ -436,7 +438,12 @@ def run_table(*, name: str, title: str, args, extra: Sequence[str], methods: Seq
         ours = [f"**{row_label}** (ours)"]
         theirs = [f"{row_label} (paper)"]
         for _, key, metric in columns:
-            if key in stats[env]:
+            pcell = paper_table.get(env, {}).get(paper_methods.get(key, key))
+            if isinstance(pcell, dict):
+                pcell = pcell.get("mean" if metric == "average" else metric)
+            if key in quoted:
+                ours.append(fmt_paper(pcell) + " (quoted)")
+            elif key in stats[env]:
                 c = stats[env][key]["cells"][metric]
                 txt = fmt(c["mean"], c["se"], unit, c["n"])
                 if c.get("alpha") is not None:
@@ -444,9 +451,6 @@ def run_table(*, name: str, title: str, args, extra: Sequence[str], methods: Seq
                 ours.append(txt)
             else:
                 ours.append("not run")
-            pcell = paper_table.get(env, {}).get(paper_methods.get(key, key))
-            if isinstance(pcell, dict):
-                pcell = pcell.get("mean" if metric == "average" else metric)
             theirs.append(fmt_paper(pcell))
         rows += [ours, theirs]
 

@@ -1,12 +1,16 @@
-"""Table 3 of the paper: domain randomisation, TD3 + DR ("DR") vs ExpectRL + DR, with the
-paper's M2TD3 column for reference (M2TD3 is not implemented here).
+"""Table 3 of the paper: domain randomisation, TD3 + DR ("DR") vs ExpectRL + DR vs M2TD3, all
+trained and evaluated by this engine on the same envs, seeds, budgets and grid; the paper's
+M2TD3 numbers (from the M2TD3 authors' code on other env versions) stand beside them, labelled
+quoted.
 
     python experiments/table3_dr.py                           # the full protocol
     python experiments/table3_dr.py envs=hopper1 seeds=2 steps=20000 grid=3 episodes=2 \
         run.preset=smoke run.learning_starts=2000             # a reduced version in minutes
 
-Keys as in table2_robust.py (algos= is a subset of td3_dr, expectrl_dr). Training resamples
-omega uniformly from the set at every episode reset (``dr=true``). Writes OUT/table3.md,
+Keys as in table2_robust.py (algos= is a subset of td3_dr, expectrl_dr, m2td3). The DR methods
+resample omega uniformly from the set at every episode reset (``dr=true``); M2TD3 trains with
+its own omega-hat draws and ``preset=m2td3`` (the reference's hyperparameters; a ``run.preset=``
+override replaces it). Writes OUT/table3.md,
 OUT/table3.json, OUT/figures/*.png.
 """
 
@@ -26,6 +30,7 @@ ALL_SETS = list(paper.TABLE3)
 METHODS = {
     "expectrl_dr": common.Method("expectrl_dr", "ExpectRL+DR", "expectrl", dr=True, sweep=True),
     "td3_dr": common.Method("td3_dr", "DR (TD3)", "td3", dr=True),
+    "m2td3": common.Method("m2td3", "M2TD3", "m2td3", preset="m2td3"),
 }
 
 
@@ -69,16 +74,19 @@ def run(argv) -> int:
         raise common.ArgError(f"unknown algos {bad}; accepted: {', '.join(METHODS)}")
     methods = [METHODS[a] for a in args.algos]
     columns = [("DR+ExpectRL (m)", "expectrl_dr", "average"), ("M2TD3 (m)", "m2td3", "average"),
+               ("M2TD3 quoted (m)", "m2td3_quoted", "average"),
                ("DR (m)", "td3_dr", "average"), ("DR+ExpectRL (w)", "expectrl_dr", "worst"),
-               ("M2TD3 (w)", "m2td3", "worst"), ("DR (w)", "td3_dr", "worst")]
+               ("M2TD3 (w)", "m2td3", "worst"), ("M2TD3 quoted (w)", "m2td3_quoted", "worst"), ("DR (w)", "td3_dr", "worst")]
     common.run_table(
-        name="table3", title="Table 3: robust benchmark with domain randomisation (ExpectRL+DR, DR; M2TD3 from the paper)",
-        args=args, extra=extra, methods=methods, columns=columns, paper_table=paper.TABLE3, paper_methods={},
+        name="table3", title="Table 3: robust benchmark with domain randomisation (ExpectRL+DR, DR, M2TD3; M2TD3 also quoted)",
+        args=args, extra=extra, methods=methods, columns=columns, paper_table=paper.TABLE3,
+        paper_methods={"m2td3_quoted": "m2td3"}, quoted=("m2td3_quoted",),
         metrics=("nominal", "average", "worst"), nominal_only=False,
         steps_of=lambda env: common.robust_steps(env, args.steps), protocol_steps="2M / 4M / 5M by set dimension",
         description="Trained with omega ~ U(set) at every episode reset; evaluated on the grid: (m) = average "
                     "over the grid of R_k, (w) = min_k R_k (paper Table 3, label `benchmark:robust`). M2TD3 is "
-                    "not implemented in this project: its column is `not run` here and the paper's on the row below.",
+                    "this engine's (expectjax/algos/m2td3.py, preset=m2td3); the `M2TD3 quoted` columns are the "
+                    "paper's numbers, produced by the M2TD3 authors' code on other env versions.",
         alpha_metrics=("worst", "average"), paper_extra=best_alpha_section)
     return 0
 

@@ -75,6 +75,9 @@ def test_dry_run_prints_the_protocol_commands(capsys):
 
     assert table3_dr.run(["envs=hopper3,walker1", "dry_run=true", "out=/tmp/never"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
+    m2td3 = [x for x in lines if "algo=m2td3" in x]  # the engine's M2TD3 column, at the reference's settings
+    assert len(m2td3) == 2 and all("preset=m2td3" in x and "dr=false" in x and "seeds=10" in x for x in m2td3)
+    lines = [x for x in lines if "algo=m2td3" not in x]
     assert len(lines) == 4 and all("dr=true" in x and "seeds=10" in x for x in lines)
     assert "steps=5000000" in lines[0] and "alpha=0.2,0.3,0.4,0.5" in lines[0] and "steps=2000000" in lines[2]
     assert table1_nominal.run(["dry_run=true", "out=/tmp/never"]) == 0

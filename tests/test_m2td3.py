@@ -302,3 +302,68 @@ def test_m2td3_trains_and_logs(trained):
     assert int(st.learner.n_actor_updates[0]) == 150
     assert (np.asarray(st.learner.worst_count).sum(-1) == 150).all()
     assert not np.allclose(st.learner.logits[0], st.learner.logits[1])  # the seeds differ
+
+
+def test_soft_m2td3_policy_loss_weights_every_omega_hat_by_p():
+    """SoftM2TD3: L_pi = -sum_k sg(p_k) J_k (k* still drives the omega-hat step and p)."""
+    comp = Compiled(toy_config(algo="soft_m2td3", learning_starts=500, steps=1000))
+    st = take(jax.device_get(comp.chunk(comp.start([0]), 0, 6)[0]), 0)
+    parts = comp.trainer.learner.parts
+    ls = st.learner.replace(p=jnp.array([0.1, 0.4, 0.2, 0.2, 0.1]))
+    new, (aloss, k_star, j) = jax.jit(parts.actor_step)(ls, _batch(st, 10))
+    np.testing.assert_allclose(float(aloss), -float(np.sum(np.asarray(ls.p) * np.asarray(j))), rtol=1e-5)
+    moved = np.any(np.asarray(new.logits) != np.asarray(ls.logits), axis=-1)
+    np.testing.assert_array_equal(moved, np.arange(N) == int(k_star))
+
+
+# --------------------------------------------------------------------- the CLI: train, kill, resume, evaluate
+TOY_CLI = ["env=pointmass", "algo=m2td3", "steps=1500", "learning_starts=500", "hidden=16,16", "num_envs=4",
+           "chunk_steps=500", "ckpt_every=500", "buffer_size=5000", "batch_size=32", "progress=false", "seeds=2"]
+
+
+def test_cli_trains_resumes_bit_exactly_and_evaluates(tmp_path):
+    import json
+
+    from cli_helpers import cli, param_bytes
+
+    whole = tmp_path / "whole"
+    r = cli(TOY_CLI + [f"out={whole}", "eval=true", "eval_grid=3", "eval_episodes=2", "tensorboard=true"])
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = [json.loads(line) for line in (whole / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows[-1]["omega_hat"]) == N and len(rows[-1]["omega_hat_p"]) == N
+    assert any(p.name.startswith("events") for p in (whole / "tb").iterdir())
+    ev = json.loads((whole / "eval.json").read_text())
+    assert all(r_["worst"] <= r_["average"] for r_ in ev["runs"]), ev["runs"]
+    killed = tmp_path / "killed"
+    r = cli(TOY_CLI + [f"out={killed}", "tensorboard=false"], {"EXPECTJAX_TEST_KILL_AFTER_CHUNKS": "2"})
+    assert r.returncode == -9, (r.returncode, r.stderr[-2000:])
+    r = cli([f"resume={killed}"])
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "from step 1000" in r.stderr
+    assert param_bytes(killed) == param_bytes(whole)  # actor, critic, omega-hat and p of both runs
+    r = cli([f"run={whole}", "grid=3", "episodes=2", "progress=false"], module="expectjax.evaluate")
+    assert r.returncode == 0, r.stderr[-2000:]
+    again = json.loads((whole / "eval.json").read_text())
+    assert [x["worst"] for x in again["runs"]] == [x["worst"] for x in ev["runs"]]
+
+
+@pytest.mark.slow
+def test_cli_hopper1_m2td3_smoke_trains_and_evaluate_reports_worst_and_average(tmp_path):
+    """The one MJX test of M2TD3: preset=smoke on hopper1 cut to two iterations, then
+    python -m expectjax.evaluate on its folder (2 friction points, 1 episode of <= 30 steps)."""
+    import json
+
+    from cli_helpers import cli
+
+    out = tmp_path / "hopper1"
+    r = cli(["env=hopper1", "algo=m2td3", "preset=smoke", "steps=200", "learning_starts=100", "chunk_steps=100",
+             "gradient_steps=10", "batch_size=16", "buffer_size=1000", "hidden=16,16", "progress=false",
+             "tensorboard=false", f"out={out}"])
+    assert r.returncode == 0, r.stderr[-3000:]
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["critic_loss"] is not None and len(rows[-1]["omega_hat"]) == N
+    r = cli([f"run={out}", "grid=2", "episodes=1", "episode_length=30", "progress=false"], module="expectjax.evaluate")
+    assert r.returncode == 0, r.stderr[-3000:]
+    ev = json.loads((out / "eval.json").read_text())["runs"][0]
+    assert ev["worst"] is not None and ev["average"] is not None and ev["worst"] <= ev["average"]
+    assert len(ev["per_point_mean"]) == 2
