@@ -39,7 +39,7 @@ FIXTURE = Path(__file__).parent / "fixtures" / "algo_digests.json"
 WRITE = os.environ.get("EXPECTJAX_WRITE_DIGESTS") == "1"
 ITERS = 12
 SEEDS, ALPHAS = [0, 1], [0.3, 0.3]
-HOPPER = dict(env="hopper1", algo="expectrl", dr=True, num_envs=2, train_freq=2, gradient_steps=2, learning_starts=4,
+HOPPER = dict(init="flax", env="hopper1", algo="expectrl", dr=True, num_envs=2, train_freq=2, gradient_steps=2, learning_starts=4,
               batch_size=8, buffer_size=64, hidden=[8], chunk_steps=2, steps=100)
 HOPPER_ITERS = 4
 

@@ -200,12 +200,12 @@ def test_learning_starts_inside_an_iteration_follows_sb3():
         after, m = iteration(ts, it)
         r = after.replay
         obs, act = np.asarray(r.obs[:100]), np.asarray(r.act[:100])  # row = batched step * 4 + slot
-        policy = np.asarray(tr.act(ts.actor, jnp.asarray(obs), jnp.zeros((100,), jnp.int32)))
+        policy = np.asarray(tr.act(ts.learner.actor, jnp.asarray(obs), jnp.zeros((100,), jnp.int32)))
         gap = np.abs(act - policy).max(axis=1)
         assert np.all(gap[:n_random] > 1e-3), it  # uniform draws, not the policy's
         np.testing.assert_allclose(act[n_random:], policy[n_random:], atol=1e-6)  # expl_noise=0
-        assert float(m.learn_iters) == learns
-        assert int(after.n_updates) == (100 if learns else 0)
+        assert float(m["learn_iters"]) == learns
+        assert int(after.learner.n_updates) == (100 if learns else 0)
 
 
 def test_target_noise_distribution_and_clipping(toy_expectrl):
@@ -217,7 +217,7 @@ def test_target_noise_distribution_and_clipping(toy_expectrl):
     from scipy import stats
 
     tr, c = toy_expectrl.trainer, toy_expectrl.config
-    st = take(toy_expectrl.start([0]), 0)
+    st = take(toy_expectrl.start([0]), 0).learner
     B = 40_000
 
     def critic_reads_action(params):
@@ -239,7 +239,7 @@ def test_target_noise_distribution_and_clipping(toy_expectrl):
     assert st.actor_targ["params"]["Dense_0"]["bias"].shape == (1,)  # one action dimension
     obs = jax.random.normal(jax.random.key(2), (B, 2))
     zeros = jnp.zeros((B,))
-    targets = jax.jit(tr.targets)
+    targets = jax.jit(tr.learner.parts.targets)
     for a in (0.0, 0.9):
         s2 = st.replace(actor_targ=constant_actor(st.actor_targ, a), critic_targ=critic_reads_action(st.critic_targ))
         a_next = np.asarray(targets(s2, zeros, obs, zeros, jax.random.key(3)))[:, 0] / c.gamma

@@ -116,7 +116,7 @@ def _m2td3_preset() -> dict:
     reference trains 2M / 4M / 5M steps on 1- / 2- / 3-parameter sets)."""
     return dict(hidden=[256, 256], batch_size=100, actor_lr=3e-4, critic_lr=3e-4, learning_starts=100_000,
                 buffer_size=1_000_000, gamma=0.99, tau=0.005, policy_delay=2, expl_noise=0.1, target_noise=0.2,
-                target_noise_clip=0.5, num_envs=1, train_freq=100, gradient_steps=100)
+                target_noise_clip=0.5, num_envs=1, train_freq=100, gradient_steps=100, init="torch")
 
 
 M2TD3 = Entry(
