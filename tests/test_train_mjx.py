@@ -79,11 +79,12 @@ def test_warmup_actions_are_uniform_over_the_range(trained):
 def test_learning_moves_parameters_and_stays_finite(trained):
     name, comp, (st0, st1, st2, _, m2) = trained
     assert bool(np.asarray(m2["finite"])[0])
-    for x in leaves((st2.actor, st2.critic, st2.actor_targ, st2.critic_targ)):
+    ls = st2.learner
+    for x in leaves((ls.actor, ls.critic, ls.actor_targ, ls.critic_targ)):
         assert np.all(np.isfinite(x))
-    assert all(np.array_equal(x, y) for x, y in zip(leaves(st0.actor), leaves(st1.actor)))  # warm-up: no update
-    assert not all(np.array_equal(x, y) for x, y in zip(leaves(st1.actor), leaves(st2.actor)))
-    assert not all(np.array_equal(x, y) for x, y in zip(leaves(st1.critic), leaves(st2.critic)))
-    assert int(st2.n_updates[0]) == 4 and int(st2.n_actor_updates[0]) == 2 and int(st2.steps[0]) == 80
+    assert all(np.array_equal(x, y) for x, y in zip(leaves(st0.learner.actor), leaves(st1.learner.actor)))  # warm-up: no update
+    assert not all(np.array_equal(x, y) for x, y in zip(leaves(st1.learner.actor), leaves(st2.learner.actor)))
+    assert not all(np.array_equal(x, y) for x, y in zip(leaves(st1.learner.critic), leaves(st2.learner.critic)))
+    assert int(ls.n_updates[0]) == 4 and int(ls.n_actor_updates[0]) == 2 and int(st2.steps[0]) == 80
     assert np.isfinite(np.asarray(m2["critic_loss"])[0]) and np.isfinite(np.asarray(m2["q"])[0])
     assert comp.traces == 1
