@@ -25,8 +25,8 @@ INITS = ("flax", "torch")  # initial layer weights (expectjax.networks)
 class _Common:
     # --- what to train -------------------------------------------------------------------
     env: str = "hopper"  # a base env (ant, halfcheetah, hopper, walker2d, humanoidstandup) or a robust set (hopper3, ...)
-    algo: str = "expectrl"  # td3 (twin critics) | td3_single (one critic, L2) | expectrl (one critic, expectile) | auto (AutoExpectRL); expectjax/algos
-    alpha: Optional[List[float]] = None  # expectile level(s) in (0, 1), expectrl only (default 0.3); alpha=0.2,0.3 sweeps in one program
+    algo: str = "expectrl"  # td3 (twin critics) | td3_single (one critic, L2) | expectrl (one critic, expectile) | auto (AutoExpectRL) | m2td3 | soft_m2td3 | sac | sac_single | expectsac; expectjax/algos
+    alpha: Optional[List[float]] = None  # expectile level(s) in (0, 1), expectrl and expectsac only (default 0.3); alpha=0.2,0.3 sweeps in one program
     seeds: int = 1  # runs per alpha; seed values are seed, seed+1, ..., seed+seeds-1
     seed: int = 0  # first seed
     steps: int = 1_000_000  # env steps per run
@@ -255,11 +255,6 @@ def validate(c: Config) -> None:
         raise ConfigError(f"learning_starts must be >= 0; got {c.learning_starts}")
     if c.train_freq % c.num_envs:
         raise ConfigError(f"train_freq ({c.train_freq}) must be a multiple of num_envs ({c.num_envs})")
-    if c.gradient_steps % c.policy_delay:
-        raise ConfigError(
-            f"gradient_steps ({c.gradient_steps}) must be a multiple of policy_delay ({c.policy_delay}) "
-            "so that every iteration holds whole delay cycles"
-        )
     if not 0.0 < c.gamma <= 1.0:
         raise ConfigError(f"gamma must lie in (0, 1]; got {c.gamma}")
     if not 0.0 < c.tau <= 1.0:
@@ -316,7 +311,7 @@ DEFAULT_ALPHA = 0.3
 
 
 def run_alphas(c: Config) -> tuple[Optional[float], ...]:
-    """The alpha of each run group: the sweep for expectrl, (None,) for the other algos."""
-    if c.algo == "expectrl":
+    """The alpha of each run group: the sweep for expectrl and expectsac, (None,) for the other algos."""
+    if c.algo in ("expectrl", "expectsac"):
         return tuple(float(a) for a in (c.alpha or [DEFAULT_ALPHA]))
     return (None,)

@@ -45,6 +45,7 @@ compiled program. Examples:
   python -m expectjax.run preset=smoke                      # a few minutes on a CPU
   python -m expectjax.run env=hopper3 algo=expectrl alpha=0.2,0.3,0.4,0.5 seeds=10 steps=2000000
   python -m expectjax.run env=hopper3 algo=td3 dr=true seeds=5
+  python -m expectjax.run env=hopper algo=expectsac preset=sac alpha=0.3,0.5 seeds=3
 
 Keys (default):"""
 

@@ -18,7 +18,7 @@ TINY = ["env=pointmass", "steps=2000", "learning_starts=500", "hidden=16,16", "n
         (["alpha=1.5"], "(0, 1)"),
         (["alpha=0"], "(0, 1)"),
         (["env=cartpole"], "accepted: ant"),
-        (["algo=sac"], "accepted: td3"),
+        (["algo=ppo"], "accepted: td3"),
         (["seeds=0"], "seeds must be >= 1"),
         (["hopper"], "malformed override"),
         (["algo=td3", "alpha=0.3"], "expectrl only"),

@@ -1,5 +1,7 @@
-"""SAC's pure pieces against numbers worked out by hand or by an independent numpy computation."""
+"""SAC, sac_single and expectsac: the pure pieces against numbers worked out by hand or by an
+independent numpy computation, then on the shared loop (toy env) and the command line."""
 
+import json
 import math
 
 import jax
@@ -8,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from expectjax import sac
+from expectjax.algos import sac
 
 
 def _close(a, b, **kw):
@@ -140,7 +142,7 @@ def test_temperature_moves_toward_the_target_entropy(twin, log_std, direction):
     entropy of tanh(u) is ~ 0.68 per dimension (1.36, numpy Monte-Carlo of
     0.5 log(2 pi e s^2) + E log(1 - tanh(u)^2)), above it: it must fall."""
     up, step = twin
-    ls = up.init(jax.random.key(1), OBS, 0.5)
+    ls = up.init(jax.random.split(jax.random.key(1)), OBS, 0.5)
     for name, value in (("Dense_0", 0.0), ("Dense_1", log_std)):  # the mean and log-std heads
         head = ls.actor["params"][name]
         ls.actor["params"][name] = {"kernel": jnp.zeros_like(head["kernel"]), "bias": jnp.full_like(head["bias"], value)}
@@ -155,7 +157,7 @@ def test_temperature_moves_toward_the_target_entropy(twin, log_std, direction):
 def test_default_target_entropy_and_initial_temperature():
     up = _update()
     assert up.target_entropy == -ACT
-    ls = up.init(jax.random.key(0), OBS, 0.5)
+    ls = up.init(jax.random.split(jax.random.key(0)), OBS, 0.5)
     assert float(ls.log_temp) == 0.0  # SB3's ent_coef='auto': initial value 1.0
     assert jax.tree_util.tree_leaves(ls.critic)[0].shape[0] == 2
 
@@ -165,7 +167,7 @@ def test_step_follows_sb3_order(twin):
     pre-update temperature and the pre-update actor; the actor loss uses the updated critics;
     the target critics are polyaked toward the updated critics; nothing else moves them."""
     up, step = twin
-    ls = up.init(jax.random.key(3), OBS, 0.5)
+    ls = up.init(jax.random.split(jax.random.key(3)), OBS, 0.5)
     ls = ls.replace(log_temp=jnp.float32(math.log(0.3)))
     batch, key = _batch(jax.random.key(7)), jax.random.key(11)
     new, m = step(ls, batch, key)
@@ -192,21 +194,181 @@ def test_step_follows_sb3_order(twin):
     assert int(new.n_updates) == 1
 
 
-def test_expectsac_half_equals_sac_single_step():
-    """kind=expectile at alpha 0.5 and kind=l2 with one critic minimise the same loss (factor 1):
-    ten steps from the same state give the same parameters to float rounding."""
-    def train(up, step, alpha):
-        ls = up.init(jax.random.key(5), OBS, alpha)
-        for i in range(10):
-            ls, _ = step(ls, _batch(jax.random.key(200 + i)), jax.random.key(i))
-        return ls
+# ------------------------------------------------------------------ on the shared loop (toy env)
+from conftest import Compiled, toy_config  # noqa: E402
 
-    ups = [_update(n_critics=1, kind=kind) for kind in ("l2", "expectile")]
-    steps = [jax.jit(up.step) for up in ups]
-    outs = [train(ups[0], steps[0], 0.5), train(ups[1], steps[1], 0.5)]
-    for x, y in zip(jax.tree_util.tree_leaves((outs[0].actor, outs[0].critic)),
-                    jax.tree_util.tree_leaves((outs[1].actor, outs[1].critic))):
-        _close(x, y, rtol=1e-6, atol=1e-7)
-    ls = train(ups[1], steps[1], 0.3)  # and alpha matters: at 0.3 the critic goes elsewhere
-    assert not all(np.allclose(x, y, rtol=1e-3) for x, y in zip(jax.tree_util.tree_leaves(ls.critic),
-                                                                jax.tree_util.tree_leaves(outs[0].critic)))
+
+def _take(tree, i):
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+def _leaves(tree):
+    keys = lambda x: jax.random.key_data(x) if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else x  # noqa: E731
+    return [np.asarray(keys(x)) for x in jax.tree_util.tree_leaves(tree)]
+
+
+@pytest.fixture(scope="module")
+def toy_pair():
+    """sac_single and expectsac on the toy, 2 seeds each, 20 iterations: 10 of warm-up (1000
+    steps), then 10 x 100 gradient steps. expectsac at alpha 0.5 for seeds 0, 1; at 0.3 for 0."""
+    out = {}
+    for algo, seeds, alphas in (("sac_single", [0, 1], [0.5, 0.5]), ("expectsac", [0, 1, 0], [0.5, 0.5, 0.3])):
+        comp = Compiled(toy_config(algo=algo))
+        st = comp.start(seeds, alphas)
+        st, m = comp.chunk(st, 0, 20)
+        out[algo] = (comp, st, m)
+    return out
+
+
+def test_expectsac_half_trains_like_sac_single(toy_pair):
+    """Both minimise mean(0.5 u^2) (the constant factor between the losses is 1, see
+    expectjax/algos/sac.py), so 1,000 gradient steps give the same parameters up to float
+    rounding: measured max |difference| 4e-7 on weights of size up to 1.6; tolerance 1e-5. At alpha
+    0.3 the same seed goes elsewhere."""
+    _, single, m1 = toy_pair["sac_single"]
+    _, expect, m2 = toy_pair["expectsac"]
+    for i in range(2):
+        for x, y in zip(_leaves(_take((single.learner.actor, single.learner.critic), i)),
+                        _leaves(_take((expect.learner.actor, expect.learner.critic), i))):
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(m1["critic_loss"]), np.asarray(m2["critic_loss"])[:2], rtol=1e-4)
+    far = max(np.abs(x - y).max() for x, y in zip(_leaves(_take(expect.learner.critic, 0)),
+                                                   _leaves(_take(expect.learner.critic, 2))))
+    assert far > 1e-3, far
+
+
+def test_one_gradient_step_per_transition_after_the_warmup(toy_pair):
+    comp, st, m = toy_pair["expectsac"]
+    np.testing.assert_array_equal(st.steps, 2000)
+    np.testing.assert_array_equal(st.learner.n_updates, 1000)  # (2000 - learning_starts 1000) x UTD 1
+    np.testing.assert_array_equal(st.replay.size, 2000)
+    assert np.all(np.asarray(m["finite"]))
+    for k in ("temperature", "entropy", "temp_loss", "critic_loss", "actor_loss", "q"):
+        assert np.all(np.isfinite(np.asarray(m[k]))), k
+    assert np.all(np.asarray(m["temperature"]) < 1.0)  # from SB3's 1.0, falling: entropy above -|A| = -1
+    assert not any(np.allclose(x, y) for x, y in zip(_leaves(_take(st.learner.actor, 0)), _leaves(_take(st.learner.actor, 1))))
+
+
+def test_checkpoint_roundtrip_resumes_bit_exactly(tmp_path, toy_pair):
+    """The whole SAC state (log-temperature and its Adam included) saves and restores exactly,
+    so the continued run equals the uninterrupted one bit for bit."""
+    from expectjax.checkpoint import Checkpointer
+
+    comp, st, _ = toy_pair["sac_single"]
+    ck = Checkpointer(tmp_path / "ck")
+    ck.save(2000, st, {})
+    step, restored, _ = ck.restore_latest(jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), st))
+    assert step == 2000
+    a, _ = comp.chunk(st, 20, 2)
+    b, _ = comp.chunk(restored, 20, 2)
+    assert all(np.array_equal(x, y) for x, y in zip(_leaves(a), _leaves(b)))
+
+
+def test_toy_sac_learns():
+    """sac (twin critics) on the toy: 40 iterations (4,000 steps, 3,000 gradient steps) take the
+    deterministic policy tanh(mean) from < 35 per 50-step episode (doing nothing scores ~33) to
+    > 44 (the maximum is 50; measured ~47 for three seeds)."""
+    comp = Compiled(toy_config(algo="sac"))
+    env, tr = comp.env, comp.trainer
+
+    def score(actor_params, key):
+        def ep(key):
+            s = env.reset(key)
+
+            def step(carry, _):
+                s, ret = carry
+                s2 = env.step(s, tr.scale_action(tr.act(actor_params, s.obs, jnp.int32(0))))
+                return (s2, ret + s2.reward * (1 - s.done)), None
+
+            (s, ret), _ = jax.lax.scan(step, (s, 0.0), None, env.episode_length)
+            return ret
+
+        return jnp.mean(jax.vmap(ep)(jax.random.split(key, 32)))
+
+    score = jax.jit(score)
+    st = comp.start([0, 1])
+    before = [float(score(_take(st.learner.actor, i), jax.random.key(9))) for i in range(2)]
+    st, _ = comp.chunk(st, 0, 40)
+    after = [float(score(_take(st.learner.actor, i), jax.random.key(9))) for i in range(2)]
+    assert max(before) < 35, before
+    assert min(after) > 44, after
+    assert jax.tree_util.tree_leaves(st.learner.critic)[0].shape[:2] == (2, 2)  # runs x twin critics
+
+
+# ------------------------------------------------------------------ configuration and command line
+def test_preset_sac_is_sb3s_defaults():
+    from expectjax import config as config_lib
+
+    c = config_lib.make(env="hopper", algo="sac", preset="sac")
+    assert (c.actor_lr, c.critic_lr, c.batch_size, c.buffer_size, c.learning_starts) == (3e-4, 3e-4, 256, 1_000_000, 10_000)
+    assert (c.tau, c.gamma, c.hidden, c.ent_coef_init, c.target_entropy) == (0.005, 0.99, [256, 256], 1.0, None)
+    assert c.gradient_steps == c.train_freq  # one gradient step per transition
+    assert config_lib.run_alphas(config_lib.make(env="pointmass", algo="expectsac")) == (0.3,)
+    assert config_lib.run_alphas(config_lib.make(env="pointmass", algo="expectsac", alpha=[0.2, 0.5])) == (0.2, 0.5)
+    assert config_lib.run_alphas(config_lib.make(env="pointmass", algo="sac")) == (None,)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["algo=sac", "alpha=0.3"], "alpha applies to algo=expectsac"),
+    (["algo=sac_single", "alpha=0.3"], "alpha applies to algo=expectsac"),
+    (["algo=sac", "ent_coef_init=0"], "ent_coef_init must be > 0"),
+    (["algo=expectsac", "alpha=1.0"], "(0, 1)"),
+])
+def test_bad_sac_input_exits_2(tmp_path, capsys, args, needle):
+    from expectjax import run
+
+    out = tmp_path / "never"
+    assert run.main(["env=pointmass", f"out={out}", *args]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1, err
+    assert not out.exists()
+
+
+def test_cli_expectsac_dr_sweep_writes_and_evaluates_on_the_toy_set(tmp_path):
+    """expectsac with dr=true, alpha=0.3,0.5 x 2 seeds in one program, evaluated in memory on the
+    toy's mass set (eval=true) and again from the folder (python -m expectjax.evaluate)."""
+    from cli_helpers import cli
+
+    out = tmp_path / "esac"
+    r = cli(["env=pointmass", "algo=expectsac", "alpha=0.3,0.5", "seeds=2", "dr=true", "steps=2000",
+             "learning_starts=1000", "hidden=16,16", "num_envs=4", "chunk_steps=1000", "buffer_size=5000",
+             "batch_size=32", "progress=false", "tensorboard=false", "eval=true", "eval_grid=3",
+             "eval_episodes=2", f"out={out}"])
+    assert r.returncode == 0, r.stderr[-2000:]
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["algo"] == "expectsac" and cfg["dr"] is True
+    rows = [json.loads(l) for l in (out / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) == 2 * 4 and {"temperature", "entropy", "temp_loss"} <= set(rows[-1])
+    assert rows[-1]["temperature"] is not None and rows[0]["temperature"] is None  # no update in the warm-up
+    from flax import serialization
+
+    names = sorted(p.name for p in (out / "params").iterdir())
+    assert names[0] == "run0_seed0_alpha0.3.msgpack" and len(names) == 4
+    blob = serialization.msgpack_restore((out / "params" / names[0]).read_bytes())
+    assert {"actor", "critic", "head", "log_temp"} <= set(blob)
+    ev = json.loads((out / "eval.json").read_text())
+    assert len(ev["runs"]) == 4 and len(ev["points"]) == 3
+    assert all(x["worst"] <= x["average"] for x in ev["runs"])
+    r = cli([f"run={out}", "grid=3", "episodes=2", "progress=false"], module="expectjax.evaluate")
+    assert r.returncode == 0, r.stderr[-2000:]
+    again = json.loads((out / "eval.json").read_text())
+    assert [x["worst"] for x in again["runs"]] == [x["worst"] for x in ev["runs"]]
+
+
+@pytest.mark.slow
+def test_cli_hopper_sac_smoke_trains_and_writes_its_folder(tmp_path):
+    """The one MJX test: ``env=hopper algo=sac preset=smoke``, its budget cut to 1,000 steps (500
+    of warm-up) so it runs in the suite; the MJX program compiles at XLA's default level."""
+    from cli_helpers import cli
+
+    out = tmp_path / "hopper_sac"
+    r = cli(["env=hopper", "algo=sac", "preset=smoke", "steps=1000", "learning_starts=500", "chunk_steps=500",
+             "tensorboard=false", "progress=false", f"out={out}"],
+            {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=true"}, timeout=1800)
+    assert r.returncode == 0, r.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs"] == 1 and summary["steps_per_run"] == 1000
+    rows = [json.loads(l) for l in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r_["step"] for r_ in rows] == [500, 1000] and np.isfinite(rows[-1]["critic_loss"])
+    assert np.isfinite(rows[-1]["temperature"]) and np.isfinite(rows[-1]["entropy"])
+    assert sorted(p.name for p in (out / "params").iterdir()) == ["run0_seed0.msgpack"]

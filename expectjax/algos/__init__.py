@@ -40,9 +40,21 @@ class TD3Keys:
     eta: float = 0.2  # bandit step size
 
 
+def _check_delay_cycles(c) -> None:
+    """The TD3 family and M2TD3 update in delay cycles (SAC has none)."""
+    from expectjax.errors import ConfigError
+
+    if c.gradient_steps % c.policy_delay:
+        raise ConfigError(
+            f"gradient_steps ({c.gradient_steps}) must be a multiple of policy_delay ({c.policy_delay}) "
+            "so that every iteration holds whole delay cycles"
+        )
+
+
 def _validate_td3(c) -> None:
     from expectjax.errors import ConfigError
 
+    _check_delay_cycles(c)
     if c.alpha is not None and c.algo != "expectrl":
         raise ConfigError(
             f"alpha applies to algo=expectrl only (td3 and td3_single use the L2 loss; auto uses arms=); "
@@ -92,11 +104,12 @@ def _validate_m2td3(c) -> None:
     from expectjax.envs.registry import SET_NAMES, TOY_ENV
     from expectjax.errors import ConfigError
 
+    _check_delay_cycles(c)
     if c.env not in tuple(SET_NAMES) + (TOY_ENV,):
         raise ConfigError(f"algo={c.algo} needs an uncertainty set: env={c.env!r} has none; accepted: "
                           f"{', '.join(tuple(SET_NAMES) + (TOY_ENV,))}")
     if c.dr:
-        raise ConfigError(f"algo={c.algo} draws omega itself (omega-hat and its noise); dr=true applies to the TD3 family only")
+        raise ConfigError(f"algo={c.algo} draws omega itself (omega-hat and its noise); dr=true applies to the TD3 and SAC families only")
     if c.alpha is not None:
         raise ConfigError(f"alpha applies to algo=expectrl only; got algo={c.algo} alpha={c.alpha}")
     if c.m2td3_omega_hats < 2:
@@ -128,7 +141,43 @@ M2TD3 = Entry(
     presets={"m2td3": _m2td3_preset},
 )
 
-REGISTRY: tuple[Entry, ...] = (TD3_FAMILY, M2TD3)
+# ------------------------------------------------------------------------------- SAC family
+@dataclasses.dataclass
+class SACKeys:
+    # --- SAC / sac_single / expectsac (expectjax/algos/sac.py) ----------------------------
+    ent_coef_init: float = 1.0  # initial entropy temperature (SB3's ent_coef='auto' starts at 1.0)
+    target_entropy: Optional[float] = None  # the temperature's entropy target (None: -|A|, SB3's 'auto')
+
+
+def _validate_sac(c) -> None:
+    from expectjax.errors import ConfigError
+
+    if c.alpha is not None and c.algo != "expectsac":
+        raise ConfigError(
+            f"alpha applies to algo=expectsac (and expectrl) only (sac and sac_single use the L2 loss); "
+            f"got algo={c.algo} alpha={c.alpha}"
+        )
+    if not c.ent_coef_init > 0:
+        raise ConfigError(f"ent_coef_init must be > 0 (the temperature is learnt as its log); got {c.ent_coef_init}")
+
+
+def _sac_preset() -> dict:
+    """SB3's SAC defaults for MuJoCo: one learning rate 3e-4, batch 256, a 1e6 buffer, 10k warm-up
+    steps, tau 0.005, gamma 0.99, one gradient step per env step (train_freq 1), [256, 256]."""
+    return dict(actor_lr=3e-4, critic_lr=3e-4, batch_size=256, buffer_size=1_000_000, learning_starts=10_000,
+                tau=0.005, gamma=0.99, train_freq=1, gradient_steps=1, hidden=[256, 256])
+
+
+SAC_FAMILY = Entry(
+    names=("sac", "sac_single", "expectsac"),
+    module="expectjax.algos.sac",
+    summary="sac (twin critics) | sac_single (one critic, L2) | expectsac (one critic, expectile)",
+    keys=SACKeys,
+    validate=_validate_sac,
+    presets={"sac": _sac_preset},
+)
+
+REGISTRY: tuple[Entry, ...] = (TD3_FAMILY, M2TD3, SAC_FAMILY)
 NAMES: tuple[str, ...] = tuple(n for e in REGISTRY for n in e.names)
 
 

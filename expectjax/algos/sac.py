@@ -1,7 +1,9 @@
-"""Soft Actor-Critic (SAC) and its one-critic variants as pure functions: sac, sac_single, expectsac.
+"""Soft Actor-Critic as one learner: ``algo=sac`` (twin critics), ``sac_single`` (one L2 critic)
+and ``expectsac`` (one critic, the expectile loss at ``alpha=``; alphas sweep in one program).
 
-The network, the squashed Gaussian, the losses and one gradient step, with Stable-Baselines3's
-SAC semantics (``stable_baselines3/sac/sac.py``, ``common/distributions.py``):
+The network, the squashed Gaussian, the losses and one gradient step are pure functions with
+Stable-Baselines3's SAC semantics (``stable_baselines3/sac/sac.py``, ``common/distributions.py``);
+:func:`make` puts them on the shared loop (:mod:`expectjax.algos.base`):
 
 * actor: an MLP body, a mean head and a log-std head clipped to [LOG_STD_MIN, LOG_STD_MAX] =
   [-20, 2]; the action is ``tanh(u)``, ``u ~ N(mean, std)``; the deterministic action (evaluation)
@@ -24,6 +26,12 @@ SAC semantics (``stable_baselines3/sac/sac.py``, ``common/distributions.py``):
   of the TD3 family). At alpha = 0.5 the expectile loss is ``0.5 u^2``: expectsac(0.5) and
   sac_single minimise the same function, so the constant factor between them is 1 (unlike the
   TD3 family, whose L2 loss is the full mse).
+
+On the loop: acting samples from the squashed Gaussian (no added noise; the warm-up's uniform
+actions are the loop's); evaluation plays ``tanh(mean)``; ``gradient_steps`` SB3 steps per
+iteration, each on its own uniform batch; ``dr=true`` draws omega ~ U(set) at every reset as the
+TD3 family does; time-outs bootstrap; the temperature's optimiser is Adam at ``actor_lr`` (SB3
+uses one learning rate for all three).
 """
 
 from __future__ import annotations
@@ -39,12 +47,13 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from expectjax import losses, networks
+from expectjax import losses, networks, replay
+from expectjax.algos.base import Learner
 
 __all__ = [
     "LOG_STD_MIN", "LOG_STD_MAX", "GaussianActor", "tanh_log_det_jacobian", "gaussian_log_prob",
     "sample_tanh_gaussian", "squashed_log_prob", "soft_td_target", "critic_loss", "actor_loss",
-    "temperature_loss", "Learner", "SACUpdate", "make_update",
+    "temperature_loss", "LearnerState", "SACUpdate", "make_update", "make", "n_critics", "critic_kind",
 ]
 
 LOG_STD_MIN = -20.0  # SB3's sac/policies.py: CAP the standard deviation of the actor
@@ -122,7 +131,7 @@ def temperature_loss(log_temp: chex.Numeric, logp: chex.Array, target_entropy: c
 
 # ------------------------------------------------------------------------------ one gradient step
 @struct.dataclass
-class Learner:
+class LearnerState:
     """The learning state of one SAC run (no target actor: SAC has none)."""
 
     actor: Any
@@ -154,8 +163,8 @@ class SACUpdate:
     n_critics: int
     kind: str
     target_entropy: float
-    init: Callable  # (key, obs_dim, alpha) -> Learner
-    step: Callable  # (Learner, batch, key) -> (Learner, StepMetrics): one gradient step
+    init: Callable  # (keys (2,): actor, critic; obs_dim, alpha) -> LearnerState
+    step: Callable  # (LearnerState, batch, key) -> (LearnerState, StepMetrics): one gradient step
     act: Callable  # (actor_params, obs) -> tanh(mean): the deterministic action
     sample: Callable  # (actor_params, obs, key) -> (action, log_prob)
 
@@ -196,21 +205,21 @@ def make_update(
     def q_all(params, obs, a):
         return networks.apply_critics(critic, params, obs, a)[..., 0]  # (C, B)
 
-    def init(key, obs_dim: int, alpha) -> Learner:
-        k_actor, k_critic = jax.random.split(key)
+    def init(keys, obs_dim: int, alpha) -> LearnerState:
+        k_actor, k_critic = keys[0], keys[1]
         obs, a = jnp.zeros((obs_dim,), jnp.float32), jnp.zeros((act_dim,), jnp.float32)
         actor_params = actor.init(k_actor, obs)
         critic_params = networks.init_critics(critic, k_critic, n_critics, obs, a)
         log_temp = jnp.asarray(math.log(ent_coef_init), jnp.float32)
-        return Learner(
+        return LearnerState(
             actor=actor_params, critic=critic_params, critic_targ=critic_params, log_temp=log_temp,
             actor_opt=actor_tx.init(actor_params), critic_opt=critic_tx.init(critic_params),
             temp_opt=temp_tx.init(log_temp), alpha=jnp.asarray(alpha, jnp.float32),
             n_updates=jnp.zeros((), jnp.int32),
         )
 
-    def step(ls: Learner, batch, key):
-        obs, a, r, next_obs, term = batch
+    def step(ls: LearnerState, batch, key):
+        obs, a, r, next_obs, term = batch[:5]  # a replay.Transition or its first five fields
         k_pi, k_next = jax.random.split(key)
         temp = jnp.exp(ls.log_temp)
         _, logp = sample(ls.actor, obs, k_pi)
@@ -252,3 +261,72 @@ def make_update(
 
     return SACUpdate(actor=actor, critic=critic, n_critics=n_critics, kind=kind, target_entropy=target_entropy,
                      init=init, step=step, act=act, sample=sample)
+
+
+# ------------------------------------------------------------------------------ the learner
+def n_critics(algo: str) -> int:
+    return 2 if algo == "sac" else 1
+
+
+def critic_kind(algo: str) -> str:
+    return "expectile" if algo == "expectsac" else "l2"
+
+
+def _all_finite(tree) -> jax.Array:
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]))
+
+
+def make(config, env) -> Learner:
+    """``algo=sac | sac_single | expectsac`` on ``env`` as a :class:`~expectjax.algos.base.Learner`."""
+    c = config
+    obs_dim = env.observation_size
+    up = make_update(
+        hidden=c.hidden, act_dim=env.action_size, n_critics=n_critics(c.algo), kind=critic_kind(c.algo),
+        actor_lr=c.actor_lr, critic_lr=c.critic_lr, temp_lr=c.actor_lr, gamma=c.gamma, tau=c.tau,
+        ent_coef_init=c.ent_coef_init, target_entropy=c.target_entropy, fused_adam=c.fused_adam,
+    )
+    uset = env.uset
+    zero_head = jnp.zeros((), jnp.int32)
+
+    def init(keys, alpha) -> LearnerState:
+        return up.init(keys, obs_dim, alpha)
+
+    def explore(ls: LearnerState, slots, obs, key):
+        return up.sample(ls.actor, obs, key)[0]
+
+    def end_episodes(ls, slots, done, ep_return, ep_length, warmup, key):
+        return ls, slots
+
+    def sample_omega(ls, slots, key, n, warmup):
+        if c.dr:
+            return uset.sample(key, n)
+        return jnp.broadcast_to(jnp.asarray(uset.reference, jnp.float32), (n, len(uset.reference)))
+
+    def update(ls: LearnerState, rb: replay.Replay, key):
+        def one(ls, k):
+            k_batch, k_step = jax.random.split(k)
+            return up.step(ls, replay.sample(rb, k_batch, c.batch_size), k_step)
+
+        ls, m = jax.lax.scan(one, ls, jax.random.split(key, c.gradient_steps),
+                             unroll=max(1, min(c.update_unroll, c.gradient_steps)))
+        return ls, {name: jnp.mean(v) for name, v in m._asdict().items()}
+
+    return Learner(
+        init=init,
+        init_slots=lambda ls, key, n: (),
+        explore=explore,
+        end_episodes=end_episodes,
+        sample_omega=sample_omega,
+        update=update,
+        metric_names=StepMetrics._fields,
+        state_metrics=lambda ls: {},
+        params_finite=lambda ls: _all_finite((ls.actor, ls.critic, ls.log_temp)),
+        act=lambda actor_params, obs, head: up.act(actor_params, obs),
+        policy=lambda ls: (ls.actor, zero_head),
+        saved=lambda ls: {"actor": ls.actor, "critic": ls.critic, "log_temp": ls.log_temp, "head": zero_head},
+        actor=up.actor,
+        store_omega=False,
+        timeouts_terminal=False,
+        fixed_reset=False,
+        parts=up,
+    )
