@@ -43,7 +43,7 @@ class Args:
     envs: List[str] = dataclasses.field(default_factory=lambda: list(ALL_ENVS))
     budget: str = "full"  # full: 3M steps, 10 seeds (Table 1's protocol); reduced: 500k steps, 3 seeds
     steps: Optional[int] = None  # default: the budget's
-    seeds: Optional[int] = None  # default: the budget's
+    seeds: int = paper.PAPER_SEEDS  # default: the budget's
     alphas: List[float] = dataclasses.field(default_factory=lambda: list(paper.ALPHAS))
     algos: List[str] = dataclasses.field(default_factory=lambda: list(METHODS))
     grid: int = 10  # unused (nominal evaluation only)
@@ -56,16 +56,15 @@ class Args:
 
 
 def run(argv) -> int:
+    budget = [a.split("=", 1)[1] for a in argv if a.startswith("budget=")]
+    budget = budget[-1] if budget else "full"
+    if budget not in BUDGETS:
+        raise common.ArgError(f"budget={budget!r} is not known; accepted: {', '.join(BUDGETS)}")
+    steps, seeds = BUDGETS[budget]
+    if budget != "full":  # the budget's values first: steps= and seeds= given later override them
+        argv = [f"steps={steps}", f"seeds={seeds}", *argv]
     args, extra = common.parse_args(argv, Args)
-    if args.budget not in BUDGETS:
-        raise common.ArgError(f"budget={args.budget!r} is not known; accepted: {', '.join(BUDGETS)}")
-    steps, seeds = BUDGETS[args.budget]
-    if args.budget != "full" and args.steps is None:  # args.steps set: the table says the budget is reduced
-        args.steps = steps
-    steps = steps if args.steps is None else args.steps
-    args.seeds = seeds if args.seeds is None else args.seeds
-    if args.seeds < 1:
-        raise common.ArgError("seeds must be >= 1")
+    steps = steps if args.steps is None else args.steps  # args.steps set: the table says the budget is reduced
     common.check_envs(args.envs, ALL_ENVS + [common.TOY_ENV])
     bad = [a for a in args.algos if a not in METHODS]
     if bad:

@@ -3,6 +3,7 @@ independent numpy computation, then on the shared loop (toy env) and the command
 
 import json
 import math
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -372,3 +373,18 @@ def test_cli_hopper_sac_smoke_trains_and_writes_its_folder(tmp_path):
     assert [r_["step"] for r_ in rows] == [500, 1000] and np.isfinite(rows[-1]["critic_loss"])
     assert np.isfinite(rows[-1]["temperature"]) and np.isfinite(rows[-1]["entropy"])
     assert sorted(p.name for p in (out / "params").iterdir()) == ["run0_seed0.msgpack"]
+
+
+def test_table_sac_dry_run_prints_the_protocol_commands(capsys):
+    from experiments import common, table_sac
+
+    assert table_sac.run(["dry_run=true", "out=/tmp/never"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 5 * 3 and all("preset=sac" in x and "steps=3000000" in x and "seeds=10" in x for x in lines)
+    assert sum("algo=expectsac" in x and "alpha=0.2,0.3,0.4,0.5" in x for x in lines) == 5
+    assert table_sac.run(["dry_run=true", "budget=reduced", "envs=hopper", "run.preset=smoke", "out=/tmp/never"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 3 and all("steps=500000" in x and "seeds=3" in x and "preset=smoke" in x and "preset=sac" not in x
+                                   for x in lines)
+    assert common.main_guard(table_sac.run, ["budget=huge", "dry_run=true"]) == 2
+    assert not Path("/tmp/never").exists()
