@@ -77,6 +77,10 @@ def test_actor_log_std_clipped_and_deterministic_action_is_tanh_mean():
     up = sac.make_update(hidden=(8,), act_dim=2, n_critics=1, kind="l2", actor_lr=1e-3, critic_lr=1e-3,
                          temp_lr=1e-3, gamma=0.99, tau=0.005)
     _close(up.act(params, obs), jnp.tanh(mean))
+    torch = sac.GaussianActor((8,), 2, "torch").init(jax.random.key(0), jnp.zeros((3,)))["params"]
+    for name, fan_in in (("Dense_0", 8), ("Dense_1", 8)):  # both heads: PyTorch's U(+-1/sqrt(fan_in))
+        for leaf in torch[name].values():
+            assert 0.5 / math.sqrt(fan_in) < float(jnp.abs(leaf).max()) <= 1 / math.sqrt(fan_in)
 
 
 # ------------------------------------------------------------------ losses, by hand
@@ -303,7 +307,7 @@ def test_preset_sac_is_sb3s_defaults():
     c = config_lib.make(env="hopper", algo="sac", preset="sac")
     assert (c.actor_lr, c.critic_lr, c.batch_size, c.buffer_size, c.learning_starts) == (3e-4, 3e-4, 256, 1_000_000, 10_000)
     assert (c.tau, c.gamma, c.hidden, c.ent_coef_init, c.target_entropy) == (0.005, 0.99, [256, 256], 1.0, None)
-    assert c.gradient_steps == c.train_freq  # one gradient step per transition
+    assert c.gradient_steps == c.train_freq and c.init == "torch"  # one gradient step per transition; SB3's init
     assert config_lib.run_alphas(config_lib.make(env="pointmass", algo="expectsac")) == (0.3,)
     assert config_lib.run_alphas(config_lib.make(env="pointmass", algo="expectsac", alpha=[0.2, 0.5])) == (0.2, 0.5)
     assert config_lib.run_alphas(config_lib.make(env="pointmass", algo="sac")) == (None,)

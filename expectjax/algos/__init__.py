@@ -163,9 +163,10 @@ def _validate_sac(c) -> None:
 
 def _sac_preset() -> dict:
     """SB3's SAC defaults for MuJoCo: one learning rate 3e-4, batch 256, a 1e6 buffer, 10k warm-up
-    steps, tau 0.005, gamma 0.99, one gradient step per env step (train_freq 1), [256, 256]."""
+    steps, tau 0.005, gamma 0.99, one gradient step per env step (train_freq 1), [256, 256],
+    PyTorch's nn.Linear initialisation."""
     return dict(actor_lr=3e-4, critic_lr=3e-4, batch_size=256, buffer_size=1_000_000, learning_starts=10_000,
-                tau=0.005, gamma=0.99, train_freq=1, gradient_steps=1, hidden=[256, 256])
+                tau=0.005, gamma=0.99, train_freq=1, gradient_steps=1, hidden=[256, 256], init="torch")
 
 
 SAC_FAMILY = Entry(

@@ -65,12 +65,14 @@ class GaussianActor(nn.Module):
 
     hidden: Sequence[int]
     act_dim: int
+    weight_init: str = "flax"  # flax | torch (expectjax.networks)
 
     @nn.compact
     def __call__(self, obs):
-        h = networks._Body(self.hidden)(obs)
-        mean = nn.Dense(self.act_dim)(h)
-        log_std = jnp.clip(nn.Dense(self.act_dim)(h), LOG_STD_MIN, LOG_STD_MAX)
+        h = networks._Body(self.hidden, self.weight_init)(obs)
+        head = networks.dense_kwargs(self.weight_init, h.shape[-1])
+        mean = nn.Dense(self.act_dim, **head)(h)
+        log_std = jnp.clip(nn.Dense(self.act_dim, **head)(h), LOG_STD_MIN, LOG_STD_MAX)
         return mean, log_std
 
 
@@ -183,13 +185,14 @@ def make_update(
     ent_coef_init: float = 1.0,
     target_entropy: float | None = None,
     fused_adam: bool = False,
+    weight_init: str = "flax",
 ) -> SACUpdate:
     """The SAC learner of one env: ``kind`` ``"l2"`` (sac with ``n_critics=2``, sac_single with 1)
     or ``"expectile"`` (expectsac, ``n_critics=1``). ``target_entropy`` None is SB3's ``-act_dim``."""
     if kind not in ("l2", "expectile"):
         raise ValueError(f"unknown critic loss kind {kind!r}; accepted: l2, expectile")
-    actor = GaussianActor(tuple(hidden), act_dim)
-    critic = networks.Critic(tuple(hidden), 1)
+    actor = GaussianActor(tuple(hidden), act_dim, weight_init)
+    critic = networks.Critic(tuple(hidden), 1, weight_init=weight_init)
     target_entropy = float(-act_dim if target_entropy is None else target_entropy)
     actor_tx, critic_tx, temp_tx = optax.adam(actor_lr), optax.adam(critic_lr), optax.adam(temp_lr)
     if fused_adam:
@@ -283,7 +286,7 @@ def make(config, env) -> Learner:
     up = make_update(
         hidden=c.hidden, act_dim=env.action_size, n_critics=n_critics(c.algo), kind=critic_kind(c.algo),
         actor_lr=c.actor_lr, critic_lr=c.critic_lr, temp_lr=c.actor_lr, gamma=c.gamma, tau=c.tau,
-        ent_coef_init=c.ent_coef_init, target_entropy=c.target_entropy, fused_adam=c.fused_adam,
+        ent_coef_init=c.ent_coef_init, target_entropy=c.target_entropy, fused_adam=c.fused_adam, weight_init=c.init,
     )
     uset = env.uset
     zero_head = jnp.zeros((), jnp.int32)
