@@ -305,6 +305,12 @@ def make(config, env) -> Learner:
             return uset.sample(key, n)
         return jnp.broadcast_to(jnp.asarray(uset.reference, jnp.float32), (n, len(uset.reference)))
 
+    def value(critic_params, actor_params, obs, omega, head):
+        """Q_k(s, tanh(mean)) of the critics at one observation: (the first, the min). A soft Q:
+        it counts the future steps' entropy bonus temp * H, which the evaluation's return does not."""
+        q = networks.apply_critics(up.critic, critic_params, obs, up.act(actor_params, obs))[..., 0]  # (C,)
+        return q[0], jnp.min(q)
+
     def update(ls: LearnerState, rb: replay.Replay, key):
         def one(ls, k):
             k_batch, k_step = jax.random.split(k)
@@ -326,6 +332,7 @@ def make(config, env) -> Learner:
         params_finite=lambda ls: _all_finite((ls.actor, ls.critic, ls.log_temp)),
         act=lambda actor_params, obs, head: up.act(actor_params, obs),
         policy=lambda ls: (ls.actor, zero_head),
+        value=value,
         saved=lambda ls: {"actor": ls.actor, "critic": ls.critic, "log_temp": ls.log_temp, "head": zero_head},
         actor=up.actor,
         store_omega=False,
