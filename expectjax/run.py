@@ -296,6 +296,18 @@ class StopAfterChunks(Sink):
             _StopFlag.requested = True
 
 
+class StopWithParent(Sink):
+    """EXPECTJAX_STOP_WITH_PARENT=PID (set by experiments/reproduce.py): once this process is
+    orphaned (its parent is no longer PID), stop at the chunk boundary as on SIGTERM."""
+
+    def __init__(self, pid: int):
+        self.pid = pid
+
+    def __call__(self, report):
+        if os.getppid() != self.pid:
+            _StopFlag.requested = True
+
+
 class KillAfterChunks(Sink):
     """Tests only (EXPECTJAX_TEST_KILL_AFTER_CHUNKS): SIGKILL after this many chunks, as a crash."""
 
@@ -428,6 +440,9 @@ class Session:
         stop_after = int(os.environ.get("EXPECTJAX_TEST_STOP_AFTER_CHUNKS", "0"))  # a SIGTERM after N chunks, for tests
         if stop_after:
             out.append(StopAfterChunks(stop_after))
+        parent = int(os.environ.get("EXPECTJAX_STOP_WITH_PARENT", "0"))  # a campaign's pid
+        if parent:
+            out.append(StopWithParent(parent))
         return out
 
     def train(self, progress: bool = True) -> dict:

@@ -25,8 +25,8 @@ A rerun skips finished cells (their cell.json holds the same settings; other set
 same ``out=`` are refused), continues an interrupted one from its last checkpoint
 (``expectjax.run resume=``, bit-exact), and trains the rest. ``max_minutes=`` stops cleanly: no
 new cell starts after the limit, and a training in flight gets SIGTERM, finishes its chunk,
-checkpoints and exits; so does a SIGTERM sent to this script (``timeout``, a scheduler). The
-trainer is also sent SIGTERM if this script dies (Linux). Exit status 0 when every cell is
+checkpoints and exits; so does a SIGTERM sent to this script (``timeout``, a scheduler). A
+trainer whose campaign died stops the same way at its next chunk boundary. Exit status 0 when every cell is
 done, 75 when stopped early (run the same command again), 2 for bad input, 1 when a cell failed.
 
 Keys: table= (1 | 2 | numenvs), budget= (reduced | full | cpu), envs=, methods=, alphas=,
@@ -243,21 +243,13 @@ class Stop:
             cls.child.send_signal(signal.SIGTERM)
 
 
-def _die_with_parent() -> None:  # preexec_fn of the trainer: SIGTERM it if this script dies
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except Exception:  # noqa: BLE001 - not Linux: the lock file still refuses a second campaign
-        pass
-
-
 _PARENT_ENV: dict = {}  # variables this script set for itself only (see __main__), restored for the children
 
 
 def _env() -> dict:
     root = str(common.REPO_ROOT)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([root] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else []))}
+    env["EXPECTJAX_STOP_WITH_PARENT"] = str(os.getpid())  # the trainer stops at a chunk boundary if this dies
     for k, v in _PARENT_ENV.items():
         if v is None:
             env.pop(k, None)
@@ -271,8 +263,7 @@ def run_child(cmd: list[str], deadline: Optional[float]) -> int:
     folder; stderr passed through), sending it SIGTERM once when ``deadline`` passes. A child
     that SIGTERM ended before it could checkpoint (still importing) is reported as stopped
     (STOPPED_EXIT), not failed."""
-    proc = subprocess.Popen(cmd, cwd=common.REPO_ROOT, env=_env(), stdout=subprocess.DEVNULL,
-                            preexec_fn=_die_with_parent if os.name == "posix" else None)
+    proc = subprocess.Popen(cmd, cwd=common.REPO_ROOT, env=_env(), stdout=subprocess.DEVNULL)
     Stop.child = proc
     signalled = False
     try:
