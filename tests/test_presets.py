@@ -36,3 +36,30 @@ def test_other_presets_do_not_leak_into_paper():
     smoke = config_lib.make(env="hopper", preset="smoke")
     assert (smoke.hidden, smoke.init) == ([64, 64], "flax")
     assert config_lib.make(env="hopper", preset="paper").hidden == [400, 300]
+
+
+# The M2TD3 reference (configs/algorithm/m2td3.yaml, configs/default.yaml; ../shared/design/M2TD3.md
+# section 5), typed from there: batch 100, Adam lr 3e-4 for policy, critic and omega-hat, 1e5
+# start steps, replay 1e6, gamma 0.99, tau 5e-3, policy_freq 2, exploration noise 0.1 a_max,
+# target action noise 0.2 a_max clipped at 0.5 a_max, omega target noise sigma 0.1 D clipped at
+# 0.25 D (0.2 and 0.5 of D / 2 here), omega exploration sigma D / 2, N = 5, L1 distance 0.1,
+# p_min 0.05, both restart rules, 2 x 256 hidden layers, PyTorch initialisation, one env, and
+# the quirks kept (time-outs terminal, one initial state per run, unclipped actions, no sigma
+# decay). Updates run in blocks of train_freq = gradient_steps = 100 (the same update-to-data
+# ratio as the reference's one step per env step; docs/methods.md says so).
+M2TD3 = dict(
+    batch_size=100, actor_lr=3e-4, critic_lr=3e-4, m2td3_omega_lr=3e-4, learning_starts=100_000,
+    buffer_size=1_000_000, gamma=0.99, tau=0.005, policy_delay=2, expl_noise=0.1, target_noise=0.2,
+    target_noise_clip=0.5, m2td3_omega_target_noise=0.2, m2td3_omega_target_clip=0.5,
+    m2td3_omega_std=1.0, m2td3_omega_hats=5, m2td3_distance=0.1, m2td3_p_min=0.05,
+    m2td3_restart_distance=True, m2td3_restart_probability=True, hidden=[256, 256], init="torch",
+    num_envs=1, m2td3_timeouts_terminal=True, m2td3_fixed_reset=True, m2td3_clip_actions=False,
+    train_freq=100, gradient_steps=100, eval_grid=10, eval_episodes=30,
+)
+
+
+def test_preset_m2td3_is_the_references():
+    c = config_lib.make(env="hopper1", algo="m2td3", preset="m2td3")
+    assert {k: getattr(c, k) for k in M2TD3} == M2TD3
+    assert c.train_freq == c.gradient_steps  # update-to-data ratio 1, as the reference
+    assert not c.m2td3_omega_std_decay  # sigma never decays in M2TD3
