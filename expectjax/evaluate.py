@@ -1,6 +1,6 @@
 """Robust grid evaluation (the M2TD3 protocol): worst case and average over an uncertainty set.
 
-Protocol (``shared/design/ROBUST_BENCHMARK.md``, paper Section 6): the grid is
+Protocol (the paper's Section 6, M2TD3's evaluation): the grid is
 ``linspace(low, high, 10)`` per dimension (K = 10, 100, 1000 points); at every point k the
 deterministic policy plays ``episodes`` (30) episodes of up to ``episode_length`` (1000) steps;
 ``R_k`` is the mean return at point k, the worst case is ``min_k R_k`` and the average is

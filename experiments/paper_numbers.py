@@ -1,4 +1,4 @@
-"""The paper's own numbers, transcribed from shared/paper/bootstrapping_expectiles_in_rl.tex.
+"""The paper's own numbers, transcribed from the paper's tables.
 
 Every value is ``(mean, standard error)`` over the paper's 10 training seeds, in the paper's
 printed units: returns x 10^3, except HumanoidStandup, x 10^5 (``SCALE`` converts to raw

@@ -38,8 +38,8 @@ def test_other_presets_do_not_leak_into_paper():
     assert config_lib.make(env="hopper", preset="paper").hidden == [400, 300]
 
 
-# The M2TD3 reference (configs/algorithm/m2td3.yaml, configs/default.yaml; ../shared/design/M2TD3.md
-# section 5), typed from there: batch 100, Adam lr 3e-4 for policy, critic and omega-hat, 1e5
+# The M2TD3 reference (its public repository's configs/algorithm/m2td3.yaml and
+# configs/default.yaml), typed from there: batch 100, Adam lr 3e-4 for policy, critic and omega-hat, 1e5
 # start steps, replay 1e6, gamma 0.99, tau 5e-3, policy_freq 2, exploration noise 0.1 a_max,
 # target action noise 0.2 a_max clipped at 0.5 a_max, omega target noise sigma 0.1 D clipped at
 # 0.25 D (0.2 and 0.5 of D / 2 here), omega exploration sigma D / 2, N = 5, L1 distance 0.1,

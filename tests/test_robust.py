@@ -12,8 +12,8 @@ import pytest
 from expectjax import envs
 from expectjax.envs import robust
 
-# (names, low, high, reference, [(field, index)]) -- from the paper's appendix table /
-# shared/design/ROBUST_BENCHMARK.md, typed in by hand.
+# (names, low, high, reference, [(field, index)]) -- from the paper's appendix table, typed in
+# by hand.
 M, F = "body_mass", "geom_friction"
 TABLE = {
     "ant1": (["torso_mass"], [0.1], [3.0], [0.33], [(M, 1)]),

@@ -5,8 +5,8 @@ small float32 vector carried in each env slot's state; :meth:`UncertaintySet.app
 it into the physics model with ``.at[].set``, so that under ``jax.vmap`` only the written
 leaves (``body_mass`` / ``geom_friction``) are batched, never the whole model.
 
-The table follows ``shared/design/ROBUST_BENCHMARK.md`` (the paper's appendix table, which
-agrees with M2TD3's configs), quirks included on purpose:
+The table follows the paper's appendix table (which agrees with the configs of M2TD3's public
+repository, Tanabe et al. 2022), quirks included on purpose:
 
 * values are absolute (not scales); a mass writes ``body_mass`` only, the inertia is left
   as it is (as M2TD3 does);

@@ -4,8 +4,7 @@ Everything here is plain NumPy/SciPy (no JAX): finite MDPs given as arrays
 ``P[s, a, s']`` (transition kernel, rows sum to one), ``r[s, a]`` and a discount
 ``gamma``; policies are stochastic matrices ``pi[s, a]``; Q-functions are arrays
 ``Q[s, a]``.  Equation numbers refer to the paper
-*Bootstrapping Expectiles in Reinforcement Learning*
-(``shared/paper/bootstrapping_expectiles_in_rl.tex``):
+*Bootstrapping Expectiles in Reinforcement Learning*:
 
 * Sec. 2.3 (label ``exextile``): the expectile
   :math:`m_\alpha(X) = \arg\min_m E[L_2^\alpha(X - m)]` with
