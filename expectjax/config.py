@@ -52,6 +52,7 @@ class _Common:
     # --- update program (speed only: the same arithmetic, see docs/performance.md) -------
     update_unroll: int = 1  # unroll factor of the scan over delay cycles (and the cycle's own critic steps when > 1)
     fused_adam: bool = False  # one Adam pass over each network's parameters flattened into one vector (optax.flatten)
+    flat_update: bool = False  # TD3 family: parameters, targets and Adam moments as flat vectors over an iteration's gradient steps (one Adam pass per network step, one Polyak pass over both targets; implies fused_adam's optimiser state)
     # --- physics ---------------------------------------------------------------------------
     solver_iterations: Optional[int] = None  # MJX solver iterations (None: the env's documented default)
     ls_iterations: Optional[int] = None  # MJX line-search iterations (None: the env's default)
@@ -279,6 +280,8 @@ def validate(c: Config) -> None:
         raise ConfigError(f"memory_limit_gb must be > 0; got {c.memory_limit_gb}")
     if c.chunk_steps % c.train_freq:
         raise ConfigError(f"chunk_steps ({c.chunk_steps}) must be a multiple of train_freq ({c.train_freq})")
+    if c.flat_update and c.algo not in algos_lib.TD3_FAMILY.names:
+        raise ConfigError(f"flat_update=true applies to the TD3 family ({', '.join(algos_lib.TD3_FAMILY.names)}); got algo={c.algo}")
     algos_lib.get(c.algo).validate(c)  # the algorithm's own keys (expectjax/algos)
     _validate_devices(c)
 

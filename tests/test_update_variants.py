@@ -44,3 +44,39 @@ def test_variant_equals_plain_program(toy_expectrl, plain_run, variant):
     # floating-point reassociation only (XLA may fuse a flattened / unrolled program differently)
     assert diff <= 1e-5, f"{variant}: max |param difference| {diff}"
     np.testing.assert_allclose(m1["critic_loss"], m0["critic_loss"], rtol=1e-4)
+
+
+@pytest.fixture(scope="module")
+def fused_runs(toy_expectrl):
+    """algo -> {variant: (start state, trained state)} for fused_adam=true and flat_update=true."""
+    out = {}
+    for algo in ("expectrl", "td3"):
+        for v in ("fused_adam", "flat_update"):
+            compiled = Compiled(toy_config(algo=algo, **{v: True}))
+            out.setdefault(algo, {})[v] = (jax.device_get(compiled.start(SEEDS, ALPHAS)), _train(compiled)[0])
+    return out
+
+
+@pytest.mark.parametrize("algo", ["expectrl", "td3"])
+def test_flat_update_is_fused_adam_bit_for_bit(fused_runs, algo):
+    """flat_update=true (parameters, targets and moments as flat vectors over the update, one
+    Polyak pass) gives fused_adam=true's numbers exactly; fused_adam=true is the per-leaf
+    program's up to the last bits (test_variant_equals_plain_program)."""
+    (start, fused), (_, flat) = fused_runs[algo]["fused_adam"], fused_runs[algo]["flat_update"]
+    assert int(flat.learner.n_updates[0]) == 400 and int(flat.learner.n_actor_updates[0]) == 200
+    moved = max(float(np.max(np.abs(a - b))) for a, b in zip(_params(fused), _params(start)))
+    assert moved > 1e-3  # training moved the parameters
+    for name in ("actor", "critic", "actor_targ", "critic_targ", "actor_opt", "critic_opt"):
+        a, b = jax.tree_util.tree_leaves(getattr(fused.learner, name)), jax.tree_util.tree_leaves(getattr(flat.learner, name))
+        assert len(a) == len(b) and all(x.shape == y.shape and x.dtype == y.dtype for x, y in zip(a, b)), name
+        assert all(np.array_equal(x, y) for x, y in zip(a, b)), f"{algo} {name} differs"
+    # the state between iterations keeps the per-leaf parameter trees (checkpoints, evaluation)
+    assert jax.tree_util.tree_structure(flat.learner.critic_targ) == jax.tree_util.tree_structure(start.learner.critic)
+
+
+def test_flat_update_needs_the_td3_family():
+    from expectjax import config as config_lib
+    from expectjax.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="flat_update=true applies to the TD3 family"):
+        config_lib.make(env="pointmass", algo="sac", flat_update=True)

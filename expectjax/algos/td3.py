@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
+from jax.flatten_util import ravel_pytree
 
 from expectjax import bandit as bandit_lib
 from expectjax import losses, networks, replay
@@ -78,7 +79,8 @@ def make(config, env) -> Learner:
     critic = networks.Critic(tuple(c.hidden), H, weight_init=c.init)
     actor_tx = optax.adam(c.actor_lr)
     critic_tx = optax.adam(c.critic_lr)
-    if c.fused_adam:  # elementwise Adam on one concatenated vector: the same numbers, fewer kernels
+    actor_adam, critic_adam = actor_tx, critic_tx  # flat_update applies these to flat vectors itself
+    if c.fused_adam or c.flat_update:  # elementwise Adam on one concatenated vector: the same numbers, fewer kernels
         actor_tx, critic_tx = optax.flatten(actor_tx), optax.flatten(critic_tx)
     uset = env.uset
     n_groups = c.gradient_steps // c.policy_delay
@@ -149,7 +151,8 @@ def make(config, env) -> Learner:
         q_next = jax.vmap(lambda p: networks.q_per_head(critic, p, next_obs, a_next))(ls.critic_targ)  # (C, B, H)
         return losses.td_target(r[:, None], term[:, None], jnp.min(q_next, axis=0), c.gamma)
 
-    def critic_step(ls: LearnerState, batch: replay.Transition, key):
+    def critic_loss_grad(ls: LearnerState, batch: replay.Transition, key, params):
+        """((loss, mean Q), gradient) of the critic loss at critic parameters ``params``."""
         y = targets(ls, batch.rew, batch.next_obs, batch.term, key)  # (B, H)
 
         def loss_fn(params):
@@ -160,12 +163,16 @@ def make(config, env) -> Learner:
             )(q, y, ls.alphas)
             return jnp.sum(per_head), jnp.mean(q)
 
-        (loss, q_mean), grads = jax.value_and_grad(loss_fn, has_aux=True)(ls.critic)
+        return jax.value_and_grad(loss_fn, has_aux=True)(params)
+
+    def critic_step(ls: LearnerState, batch: replay.Transition, key):
+        (loss, q_mean), grads = critic_loss_grad(ls, batch, key, ls.critic)
         updates, opt = critic_tx.update(grads, ls.critic_opt, ls.critic)
         ls = ls.replace(critic=optax.apply_updates(ls.critic, updates), critic_opt=opt, n_updates=ls.n_updates + 1)
         return ls, (loss, q_mean)
 
-    def actor_step(ls: LearnerState, batch: replay.Transition):
+    def actor_loss_grad(ls: LearnerState, batch: replay.Transition, params):
+        """(loss, gradient) of the actor loss at actor parameters ``params`` (critic 0's Q)."""
         obs = batch.obs
         critic0 = jax.tree_util.tree_map(lambda x: x[0], ls.critic)
 
@@ -173,7 +180,10 @@ def make(config, env) -> Learner:
             q = networks.q_per_head(critic, critic0, obs, actor.apply(params, obs))  # (B, H)
             return jnp.sum(jax.vmap(losses.actor_loss, in_axes=1)(q))
 
-        loss, grads = jax.value_and_grad(loss_fn)(ls.actor)
+        return jax.value_and_grad(loss_fn)(params)
+
+    def actor_step(ls: LearnerState, batch: replay.Transition):
+        loss, grads = actor_loss_grad(ls, batch, ls.actor)
         updates, opt = actor_tx.update(grads, ls.actor_opt, ls.actor)
         actor_params = optax.apply_updates(ls.actor, updates)
         ls = ls.replace(
@@ -185,7 +195,7 @@ def make(config, env) -> Learner:
         )
         return ls, loss
 
-    def update_group(ls: LearnerState, rb: replay.Replay, key):
+    def _cycle(ls, rb: replay.Replay, key, critic_step, actor_step):
         """One delay cycle: policy_delay critic steps, the last one followed by the actor step
         and the target updates (SB3's ``n_updates % policy_delay == 0``)."""
         keys = jax.random.split(key, (c.policy_delay, 2))
@@ -200,10 +210,62 @@ def make(config, env) -> Learner:
         ls, aloss = actor_step(ls, last)
         return ls, (jnp.mean(closs), aloss, jnp.mean(q))
 
-    def update(ls: LearnerState, rb: replay.Replay, key):
-        ls, (closs, aloss, q) = jax.lax.scan(lambda ls, k: update_group(ls, rb, k), ls, jax.random.split(key, n_groups),
+    def update_group(ls: LearnerState, rb: replay.Replay, key):
+        """One delay cycle of the learner state (see ``_cycle``)."""
+        return _cycle(ls, rb, key, critic_step, actor_step)
+
+    def _scan_cycles(ls, rb, key, group):
+        ls, (closs, aloss, q) = jax.lax.scan(lambda ls, k: group(ls, rb, k), ls, jax.random.split(key, n_groups),
                                              unroll=max(1, min(c.update_unroll, n_groups)))
         return ls, {"critic_loss": jnp.mean(closs), "actor_loss": jnp.mean(aloss), "q": jnp.mean(q)}
+
+    # ------------------------------------------------ flat_update: the same steps on flat vectors
+    # Over one iteration's gradient steps the actor, the critics and both targets live as flat
+    # float32 vectors (jax.flatten_util.ravel_pytree's layout, which is optax.flatten's, so Adam's
+    # flattened moments line up): each step's Adam and parameter update is one elementwise pass
+    # per network, the Polyak update one pass over [actor | critics] -> [actor_targ | critic_targ].
+    # The networks see unravelled views (slices). Bit for bit the numbers of fused_adam=true, which
+    # differ from the per-leaf program's in the last bits: XLA's simplifier turns Adam's division
+    # by the bias correction into a multiplication by its reciprocal when one vector uses it.
+    def _views(fs: LearnerState, unravel_a, unravel_c, unravel_t):
+        actor_targ, critic_targ = unravel_t(fs.actor_targ)
+        actor_p, critic_p = unravel_a(fs.actor), unravel_c(fs.critic)
+        return fs.replace(actor=actor_p, critic=critic_p, actor_targ=actor_targ, critic_targ=critic_targ)
+
+    def update_flat(ls: LearnerState, rb: replay.Replay, key):
+        fa, unravel_a = ravel_pytree(ls.actor)
+        fc, unravel_c = ravel_pytree(ls.critic)
+        ft, unravel_t = ravel_pytree((ls.actor_targ, ls.critic_targ))
+        views = lambda fs: _views(fs, unravel_a, unravel_c, unravel_t)  # noqa: E731
+
+        def critic_step_flat(fs, batch, key):
+            v = views(fs)
+            (loss, q_mean), grads = critic_loss_grad(v, batch, key, v.critic)
+            g, _ = ravel_pytree(grads)
+            updates, opt = critic_adam.update(g, fs.critic_opt, fs.critic)
+            return fs.replace(critic=optax.apply_updates(fs.critic, updates), critic_opt=opt,
+                              n_updates=fs.n_updates + 1), (loss, q_mean)
+
+        def actor_step_flat(fs, batch):
+            v = views(fs)
+            loss, grads = actor_loss_grad(v, batch, v.actor)
+            g, _ = ravel_pytree(grads)
+            updates, opt = actor_adam.update(g, fs.actor_opt, fs.actor)
+            actor_flat = optax.apply_updates(fs.actor, updates)
+            online = jnp.concatenate([actor_flat, fs.critic])
+            return fs.replace(actor=actor_flat, actor_opt=opt, actor_targ=optax.incremental_update(online, fs.actor_targ, c.tau),
+                              n_actor_updates=fs.n_actor_updates + 1), loss
+
+        fs = ls.replace(actor=fa, critic=fc, actor_targ=ft, critic_targ=None)  # actor_targ: [actor_targ | critic_targ]
+        fs, m = _scan_cycles(fs, rb, key, lambda fs, rb, k: _cycle(fs, rb, k, critic_step_flat, actor_step_flat))
+        actor_targ, critic_targ = unravel_t(fs.actor_targ)
+        return fs.replace(actor=unravel_a(fs.actor), critic=unravel_c(fs.critic), actor_targ=actor_targ,
+                          critic_targ=critic_targ), m
+
+    def update(ls: LearnerState, rb: replay.Replay, key):
+        if c.flat_update:
+            return update_flat(ls, rb, key)
+        return _scan_cycles(ls, rb, key, update_group)
 
     def policy(ls: LearnerState):
         return ls.actor, (bandit_lib.best_arm(ls.bandit) if H > 1 else jnp.zeros((), jnp.int32))
