@@ -13,7 +13,7 @@ test:
 # the edit loop: the toy-env (pointmass) and pure tests, no MJX program compiled; under 3 minutes
 # on 2 CPU cores. `make test` (the whole suite) is what CI runs.
 FAST_TESTS = tests/test_imports.py tests/test_layout.py tests/test_losses.py tests/test_replay.py \
-	tests/test_bandit.py tests/test_train.py tests/test_cli.py tests/test_evaluate.py
+	tests/test_bandit.py tests/test_train.py tests/test_cli.py tests/test_evaluate.py tests/test_toy.py
 test-fast:
 	$(PY) -m pytest -q -n 2 --dist loadfile -m "not slow" $(FAST_TESTS)
 

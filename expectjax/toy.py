@@ -5,6 +5,13 @@ reward ``1 - x**2 - 0.1 a**2`` per step, termination when |x| > 1.5, truncation 
 ``episode_length`` steps. Its one uncertain parameter is the mass (reference 1, set [0.5, 3]).
 Compiles in seconds on a CPU, so learning, determinism and DR tests stay cheap; the physics
 envs are tested on their own.
+
+``pointmass2`` and ``pointmass3`` are the same point mass with a 2-D and a 3-D uncertainty set,
+so that code which depends on the set's dimension (omega-conditioned critics, M2TD3's
+omega-hats, the product grids of the evaluation) is tested in seconds too: a linear drag
+(reference 0, set [0, 0.5]) and an actuator gain (reference 1, set [0.5, 1.5]) join the mass,
+``v' = v + dt (gain a - drag v) / mass``. At the reference omega they step exactly as the 1-D
+env does.
 """
 
 from __future__ import annotations
@@ -18,13 +25,19 @@ import numpy as np
 from brax.envs.base import State
 from flax import struct
 
-__all__ = ["PointMass", "ToySet", "ToySys"]
+__all__ = ["PointMass", "ToySet", "ToySys", "TOY_SET_DIMS", "toy_set"]
+
+#: the toy env names and the dimension of their uncertainty sets
+TOY_SET_DIMS = {"pointmass": 1, "pointmass2": 2, "pointmass3": 3}
+_PARAMS = (("mass", 0.5, 3.0, 1.0), ("drag", 0.0, 0.5, 0.0), ("gain", 0.5, 1.5, 1.0))  # name, low, high, reference
 
 
 @struct.dataclass
 class ToySys:
     mass: jax.Array
     actuator_ctrlrange: jax.Array
+    drag: jax.Array = 0.0
+    gain: jax.Array = 1.0
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -35,14 +48,34 @@ class ToySet:
     high: np.ndarray = dataclasses.field(default_factory=lambda: np.array([3.0], np.float32))
     reference: np.ndarray = dataclasses.field(default_factory=lambda: np.array([1.0], np.float32))
 
+    @property
+    def dim(self) -> int:
+        return len(self.names)
+
     def grid(self, points_per_dim: int = 10):
-        return jnp.linspace(self.low, self.high, points_per_dim)
+        """``(points_per_dim**D, D)``, the last parameter varying fastest (as the benchmark's sets)."""
+        if self.dim == 1:
+            return jnp.linspace(self.low, self.high, points_per_dim)
+        axes = [jnp.linspace(lo, hi, points_per_dim, dtype=jnp.float32) for lo, hi in zip(self.low, self.high)]
+        return jnp.stack([g.ravel() for g in jnp.meshgrid(*axes, indexing="ij")], -1)
 
     def sample(self, key, n):
-        return jax.random.uniform(key, (n, 1), minval=self.low, maxval=self.high)
+        return jax.random.uniform(key, (n, self.dim), minval=self.low, maxval=self.high)
 
     def apply(self, sys: ToySys, omega):
-        return sys.replace(mass=omega[0])
+        fields = dict(zip(("mass", "drag", "gain"), (omega[i] for i in range(self.dim))))
+        return sys.replace(**fields)
+
+
+def toy_set(dim: int = 1) -> ToySet:
+    """The toy's uncertainty set of ``dim`` (1-3) parameters: mass, then drag, then gain."""
+    if dim not in (1, 2, 3):
+        raise ValueError(f"the toy set has 1, 2 or 3 parameters, not {dim}")
+    if dim == 1:
+        return ToySet()
+    names, lo, hi, ref = zip(*_PARAMS[:dim])
+    f32 = lambda x: np.array(x, np.float32)  # noqa: E731
+    return ToySet(name=f"pointmass{dim}", names=names, low=f32(lo), high=f32(hi), reference=f32(ref))
 
 
 class PointMass:
@@ -50,9 +83,9 @@ class PointMass:
     action_size = 1
     dt = 0.1
 
-    def __init__(self, episode_length: int = 50):
+    def __init__(self, episode_length: int = 50, set_dim: int = 1):
         self.episode_length = episode_length
-        self.uset = ToySet()
+        self.uset = toy_set(set_dim)
         self.sys = ToySys(mass=jnp.float32(1.0), actuator_ctrlrange=jnp.array([[-1.0, 1.0]], jnp.float32))
 
     def reset(self, key, omega=None) -> State:
@@ -66,7 +99,10 @@ class PointMass:
         sys = self.uset.apply(self.sys, state.info["omega"])
         x, v = state.pipeline_state
         a = jnp.clip(action[0], -1.0, 1.0)
-        v = v + self.dt * a / sys.mass
+        if self.uset.dim == 1:
+            v = v + self.dt * a / sys.mass
+        else:
+            v = v + self.dt * (sys.gain * a - sys.drag * v) / sys.mass
         x = x + self.dt * v
         s = jnp.stack([x, v])
         reward = 1.0 - x**2 - 0.1 * a**2

@@ -93,9 +93,10 @@ def check_envs(names: Sequence[str], allowed: Sequence[str]) -> None:
 
 
 def set_dim(env: str) -> int:
-    if env == TOY_ENV:
-        return 1
     from expectjax import envs
+
+    if env in envs.TOY_ENVS:
+        return envs.make(env).uset.dim
 
     return envs.uncertainty_set(env).dim
 

@@ -101,13 +101,13 @@ class M2TD3Keys:
 
 
 def _validate_m2td3(c) -> None:
-    from expectjax.envs.registry import SET_NAMES, TOY_ENV
+    from expectjax.envs.registry import SET_NAMES, TOY_ENVS
     from expectjax.errors import ConfigError
 
     _check_delay_cycles(c)
-    if c.env not in tuple(SET_NAMES) + (TOY_ENV,):
+    if c.env not in tuple(SET_NAMES) + TOY_ENVS:
         raise ConfigError(f"algo={c.algo} needs an uncertainty set: env={c.env!r} has none; accepted: "
-                          f"{', '.join(tuple(SET_NAMES) + (TOY_ENV,))}")
+                          f"{', '.join(tuple(SET_NAMES) + TOY_ENVS)}")
     if c.dr:
         raise ConfigError(f"algo={c.algo} draws omega itself (omega-hat and its noise); dr=true applies to the TD3 and SAC families only")
     if c.alpha is not None:

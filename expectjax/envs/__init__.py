@@ -11,7 +11,7 @@ load on first use (``envs.Hopper``, ``envs.make``). See docs/envs.md for the def
 set table with its quirks and the solver choice.
 """
 
-from expectjax.envs.registry import ENV_NAMES, NAMES, SET_NAMES, SOLVER_DEFAULTS, TOY_ENV, make, make_env
+from expectjax.envs.registry import ENV_NAMES, NAMES, SET_NAMES, SOLVER_DEFAULTS, TOY_ENV, TOY_ENVS, make, make_env
 from expectjax.envs.robust import Param, UncertaintySet, UncertaintySetLike, UnknownNameError, uncertainty_set
 
 _LAZY = ("LocomotionEnv", "Ant", "HalfCheetah", "Hopper", "Walker2d", "HumanoidStandup")
@@ -21,6 +21,7 @@ __all__ = [
     "SET_NAMES",
     "NAMES",
     "TOY_ENV",
+    "TOY_ENVS",
     "SOLVER_DEFAULTS",
     "make",
     "make_env",

@@ -1,7 +1,8 @@
 """The env registry: every env name, what builds it, and the per-env solver defaults.
 
 ``make(name)`` builds any registered env: the five base envs (empty set, D = 0), the 15 set
-names, and the toy ``pointmass`` (:class:`expectjax.toy.PointMass`). :func:`make_env` builds a
+names, and the toy ``pointmass`` (:class:`expectjax.toy.PointMass`; ``pointmass2`` / ``pointmass3``: the same
+with a 2-D / 3-D set). :func:`make_env` builds a
 config's env. The names are known without importing MJX (the physics modules are imported
 when an env is built), so parsing and validating a config stays cheap.
 """
@@ -12,10 +13,11 @@ from typing import Any, Callable
 
 from expectjax.envs.robust import BASE_ENV_NAMES, SET_NAMES, UnknownNameError, uncertainty_set
 
-__all__ = ["ENV_NAMES", "SET_NAMES", "TOY_ENV", "NAMES", "REGISTRY", "SOLVER_DEFAULTS", "make", "make_env"]
+__all__ = ["ENV_NAMES", "SET_NAMES", "TOY_ENV", "TOY_ENVS", "NAMES", "REGISTRY", "SOLVER_DEFAULTS", "make", "make_env"]
 
 ENV_NAMES: tuple[str, ...] = BASE_ENV_NAMES
 TOY_ENV = "pointmass"  # a seconds-to-compile env for tests and demos (expectjax.toy)
+TOY_ENVS = (TOY_ENV, "pointmass2", "pointmass3")  # the same with a 1-, 2- and 3-D uncertainty set
 
 # Constraint-solver settings per env (Newton). The XMLs ask for 100 iterations (PGS 50 for
 # HumanoidStandup) and 50 line-search iterations; under vmap MJX pays for the worst slot of
@@ -67,15 +69,15 @@ def _make_locomotion(name: str, **overrides):
 
 def _make_toy(name: str, **overrides):
     """The point mass; it has no constraint solver, so the solver overrides do not apply to it."""
-    from expectjax.toy import PointMass
+    from expectjax.toy import TOY_SET_DIMS, PointMass
 
     _check_overrides(overrides)
-    return PointMass(**{k: v for k, v in overrides.items() if k == "episode_length"})
+    return PointMass(**{k: v for k, v in overrides.items() if k == "episode_length"}, set_dim=TOY_SET_DIMS[name])
 
 
 REGISTRY: dict[str, Callable[..., Any]] = {
     **{n: _make_locomotion for n in ENV_NAMES + SET_NAMES},
-    TOY_ENV: _make_toy,
+    **{n: _make_toy for n in TOY_ENVS},
 }
 NAMES: tuple[str, ...] = tuple(REGISTRY)  # every name make() accepts
 
