@@ -19,6 +19,7 @@ from expectjax.errors import ConfigError
 
 ALGOS = algos_lib.NAMES
 INITS = ("flax", "torch")  # initial layer weights (expectjax.networks)
+COMPUTE_DTYPES = ("float32", "bfloat16")  # the networks' compute dtype (expectjax.networks.COMPUTE_DTYPES)
 
 
 @dataclass
@@ -53,6 +54,8 @@ class _Common:
     update_unroll: int = 1  # unroll factor of the scan over delay cycles (and the cycle's own critic steps when > 1)
     fused_adam: bool = False  # one Adam pass over each network's parameters flattened into one vector (optax.flatten)
     flat_update: bool = False  # TD3 family: parameters, targets and Adam moments as flat vectors over an iteration's gradient steps (one Adam pass per network step, one Polyak pass over both targets; implies fused_adam's optimiser state)
+    # --- networks' arithmetic (changes the numbers, docs/performance.md#throughput-levers) ---
+    compute_dtype: str = "float32"  # TD3 family: float32 | bfloat16 matmuls and activations on float32 master weights (parameters, Adam and losses stay float32)
     # --- physics ---------------------------------------------------------------------------
     solver_iterations: Optional[int] = None  # MJX solver iterations (None: the env's documented default)
     ls_iterations: Optional[int] = None  # MJX line-search iterations (None: the env's default)
@@ -280,6 +283,11 @@ def validate(c: Config) -> None:
         raise ConfigError(f"memory_limit_gb must be > 0; got {c.memory_limit_gb}")
     if c.chunk_steps % c.train_freq:
         raise ConfigError(f"chunk_steps ({c.chunk_steps}) must be a multiple of train_freq ({c.train_freq})")
+    if c.compute_dtype not in COMPUTE_DTYPES:
+        raise ConfigError(f"compute_dtype={c.compute_dtype!r} is not known; accepted: {', '.join(COMPUTE_DTYPES)}")
+    if c.compute_dtype != "float32" and c.algo not in algos_lib.TD3_FAMILY.names:
+        raise ConfigError(f"compute_dtype={c.compute_dtype} applies to the TD3 family ({', '.join(algos_lib.TD3_FAMILY.names)}); "
+                          f"got algo={c.algo}")
     if c.flat_update and c.algo not in algos_lib.TD3_FAMILY.names:
         raise ConfigError(f"flat_update=true applies to the TD3 family ({', '.join(algos_lib.TD3_FAMILY.names)}); got algo={c.algo}")
     algos_lib.get(c.algo).validate(c)  # the algorithm's own keys (expectjax/algos)

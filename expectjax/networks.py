@@ -13,11 +13,15 @@ parameter sets of the same module, stacked on a leading axis and applied with ``
 
 Both give the same parameter tree (``Dense_0``, ...), so checkpoints and the PRNG streams of
 the initialisers do not depend on the choice.
+
+``dtype`` (the config key ``compute_dtype``) is the dtype the layers compute in: ``None``
+(float32) by default; ``jnp.bfloat16`` runs every matmul and activation in bfloat16 on float32
+master weights (flax's ``dtype`` / ``param_dtype``), the outputs cast back to float32.
 """
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import flax.linen as nn
 import jax
@@ -25,7 +29,9 @@ import jax.numpy as jnp
 
 from expectjax.config import INITS  # ("flax", "torch")
 
-__all__ = ["Actor", "Critic", "INITS", "dense_kwargs", "init_critics", "apply_critics", "q_per_head"]
+COMPUTE_DTYPES = {"float32": None, "bfloat16": jnp.bfloat16}  # config key compute_dtype -> the layers' dtype
+
+__all__ = ["Actor", "Critic", "INITS", "COMPUTE_DTYPES", "dense_kwargs", "init_critics", "apply_critics", "q_per_head"]
 
 
 
@@ -46,12 +52,18 @@ def dense_kwargs(init: str, fan_in: int) -> dict:
 class _Body(nn.Module):
     hidden: Sequence[int]
     weight_init: str = "flax"
+    dtype: Any = None  # the matmuls' and activations' dtype (None: the parameters', float32)
 
     @nn.compact
     def __call__(self, x):
         for width in self.hidden:
-            x = nn.relu(nn.Dense(width, **dense_kwargs(self.weight_init, x.shape[-1]))(x))
+            x = nn.relu(nn.Dense(width, dtype=self.dtype, **dense_kwargs(self.weight_init, x.shape[-1]))(x))
         return x
+
+
+def _as_float32(x, dtype):
+    """The output in float32 where the layers compute in another dtype (tanh, losses in float32)."""
+    return x if dtype is None else x.astype(jnp.float32)
 
 
 class Actor(nn.Module):
@@ -61,11 +73,13 @@ class Actor(nn.Module):
     act_dim: int
     n_heads: int = 1
     weight_init: str = "flax"  # flax | torch (module docstring)
+    dtype: Any = None  # compute dtype of every layer, e.g. jnp.bfloat16; parameters stay float32
 
     @nn.compact
     def __call__(self, obs):
-        h = _Body(self.hidden, self.weight_init)(obs)
-        out = nn.Dense(self.n_heads * self.act_dim, **dense_kwargs(self.weight_init, h.shape[-1]))(h)
+        h = _Body(self.hidden, self.weight_init, self.dtype)(obs)
+        out = nn.Dense(self.n_heads * self.act_dim, dtype=self.dtype, **dense_kwargs(self.weight_init, h.shape[-1]))(h)
+        out = _as_float32(out, self.dtype)
         return jnp.tanh(out.reshape(out.shape[:-1] + (self.n_heads, self.act_dim)))
 
 
@@ -78,12 +92,13 @@ class Critic(nn.Module):
     hidden: Sequence[int]
     n_heads: int = 1
     weight_init: str = "flax"  # flax | torch (module docstring)
+    dtype: Any = None  # compute dtype of every layer, e.g. jnp.bfloat16; parameters stay float32
 
     @nn.compact
     def __call__(self, obs, act, omega=None):
         x = [obs, act] if omega is None else [obs, act, omega]
-        h = _Body(self.hidden, self.weight_init)(jnp.concatenate(x, axis=-1))
-        return nn.Dense(self.n_heads, **dense_kwargs(self.weight_init, h.shape[-1]))(h)
+        h = _Body(self.hidden, self.weight_init, self.dtype)(jnp.concatenate(x, axis=-1))
+        return _as_float32(nn.Dense(self.n_heads, dtype=self.dtype, **dense_kwargs(self.weight_init, h.shape[-1]))(h), self.dtype)
 
 
 def init_critics(critic: Critic, key, n_critics: int, obs, act, omega=None):

@@ -6,12 +6,13 @@
 #
 # PHASE:
 #   bench    training throughput: the naive row, hopper3 R = 40 and 200 x 100 env slots, R = 40
-#            with each update option (update_unroll=5, fused_adam=true, both, flat_update=true);
-#            then Rejax's TD3 side by side (needs rejax: experiments/rejax_compare.py); then the R = 40 row again
-#            with XLA:GPU command buffers for loops and conditionals
+#            with each update option (update_unroll=5, fused_adam=true, both, flat_update=true,
+#            compute_dtype=bfloat16); then Rejax's TD3 side by
+#            side (needs rejax: experiments/rejax_compare.py); then the R = 40 row again with
+#            XLA:GPU command buffers for loops and conditionals
 #   update   the update alone (experiments/update_probe.py): R in {1, 40, 200} x the update
-#            options (update_unroll, fused_adam, flat_update), then R in {40, 200} with command
-#            buffers (compiles in seconds: no MJX)
+#            options (update_unroll, fused_adam, flat_update, compute_dtype), then R in {40, 200}
+#            with command buffers (compiles in seconds: no MJX)
 #   envstep  env step cost of hopper, walker2d, humanoidstandup at 1 / 400 / 4096 envs, shipped
 #            solver settings vs the XML's (experiments/env_solver_probe.py)
 #   ant      ant3 training throughput: the naive row and R = 40 x 100 env slots
@@ -59,7 +60,7 @@ fi
 case "$PHASE" in
   bench)
     step 60 "${HOPPER40[@]}" --runs 40,200 --variant update_unroll=5 --variant fused_adam=true \
-      --variant update_unroll=5,fused_adam=true --variant flat_update=true \
+      --variant update_unroll=5,fused_adam=true --variant flat_update=true --variant compute_dtype=bfloat16 \
       --variant-only-runs 40 --variant-only-num-envs 100 \
       --out "$OUT/bench.json" "$@"
     step 75 rejax_compare.py --seeds 40 --steps 10000 --num-envs 100 --out "$OUT/rejax.json"
@@ -69,7 +70,7 @@ case "$PHASE" in
   update)
     step 75 update_probe.py --runs 1,40,200 --variant base --variant update_unroll=5 --variant fused_adam=true \
       --variant update_unroll=5,fused_adam=true --variant flat_update=true --variant flat_update=true,update_unroll=5 \
-      --out "$OUT/update.json" "$@"
+      --variant compute_dtype=bfloat16 --variant compute_dtype=bfloat16,flat_update=true --out "$OUT/update.json" "$@"
     XLA_FLAGS="${XLA_FLAGS:-} $CMDBUF" step 100 update_probe.py --runs 40,200 --variant base \
       --variant update_unroll=5,fused_adam=true --label cmdbuf --out "$OUT/update_cmdbuf.json" ;;
   envstep)

@@ -99,3 +99,34 @@ def test_init_option_and_presets():
         config_lib.make(env="pointmass", init="xavier")
     with pytest.raises(ValueError, match="init must be one of"):
         networks.dense_kwargs("xavier", 3)
+
+
+@pytest.mark.parametrize("init", ["flax", "torch"])
+def test_bfloat16_compute_keeps_float32_weights_and_stays_close(init):
+    """compute_dtype=bfloat16: the same float32 parameters (same tree, same initial values), the
+    matmuls in bfloat16, float32 outputs within 3% of the output scale of the float32 network's
+    on fixed inputs (measured ~0.5-1%: bfloat16 keeps 8 significant bits)."""
+    bf16 = networks.COMPUTE_DTYPES["bfloat16"]
+    k = jax.random.split(jax.random.key(3), 3)
+    obs, act = jax.random.normal(k[0], (256, OBS)), jax.random.uniform(k[1], (256, ACT), minval=-1.0, maxval=1.0)
+    for cls, args, x in [(networks.Actor, (HIDDEN, ACT, 2), (obs,)), (networks.Critic, (HIDDEN, 2), (obs, act))]:
+        f32_net, bf16_net = cls(*args, weight_init=init), cls(*args, weight_init=init, dtype=bf16)
+        p, p16 = f32_net.init(k[2], *x), bf16_net.init(k[2], *x)
+        assert all(a.dtype == jnp.float32 for a in jax.tree_util.tree_leaves(p16))
+        assert jax.tree_util.tree_structure(p) == jax.tree_util.tree_structure(p16)
+        assert all(np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(p), jax.tree_util.tree_leaves(p16)))
+        jaxpr = str(jax.make_jaxpr(bf16_net.apply)(p, *x))
+        assert "dot_general" in jaxpr and "bf16[256,400]" in jaxpr  # the first layer's matmul is bfloat16's
+        y, y16 = np.asarray(f32_net.apply(p, *x)), bf16_net.apply(p, *x)
+        assert y16.dtype == jnp.float32
+        err = float(np.max(np.abs(np.asarray(y16) - y)))
+        assert 0.0 < err <= 0.03 * float(np.max(np.abs(y))), (cls.__name__, err)
+
+
+def test_compute_dtype_option():
+    assert config_lib.make(env="pointmass").compute_dtype == "float32"
+    assert config_lib.make(env="pointmass", compute_dtype="bfloat16").compute_dtype == "bfloat16"
+    with pytest.raises(config_lib.ConfigError, match="compute_dtype='float16' is not known; accepted: float32, bfloat16"):
+        config_lib.make(env="pointmass", compute_dtype="float16")
+    with pytest.raises(config_lib.ConfigError, match="applies to the TD3 family"):
+        config_lib.make(env="pointmass", algo="m2td3", compute_dtype="bfloat16")

@@ -155,32 +155,53 @@ def test_time_outs_bootstrap_terminations_do_not(toy_expectrl):
     assert (term == 0).sum() > term.sum()
 
 
+def policy_score(compiled, actor_params, key):
+    """Mean return of the deterministic policy over 32 toy episodes of 50 steps (maximum 50)."""
+    env, tr = compiled.env, compiled.trainer
+
+    def ep(key):
+        s = env.reset(key)
+
+        def step(carry, _):
+            s, ret = carry
+            a = tr.scale_action(tr.act(actor_params, s.obs, jnp.int32(0)))
+            s2 = env.step(s, a)
+            return (s2, ret + s2.reward * (1 - s.done)), None
+
+        (s, ret), _ = jax.lax.scan(step, (s, 0.0), None, env.episode_length)
+        return ret
+
+    return jnp.mean(jax.vmap(ep)(jax.random.split(key, 32)))
+
+
 def test_short_run_learns(toy_expectrl):
     """60 iterations (6000 steps): the learned deterministic policy scores > 44 per 50-step
     episode (the maximum is 50); the untrained ones score < 35."""
-    env, tr = toy_expectrl.env, toy_expectrl.trainer
-
-    def score(actor_params, key):
-        def ep(key):
-            s = env.reset(key)
-
-            def step(carry, _):
-                s, ret = carry
-                a = tr.scale_action(tr.act(actor_params, s.obs, jnp.int32(0)))
-                s2 = env.step(s, a)
-                return (s2, ret + s2.reward * (1 - s.done)), None
-
-            (s, ret), _ = jax.lax.scan(step, (s, 0.0), None, env.episode_length)
-            return ret
-
-        return jnp.mean(jax.vmap(ep)(jax.random.split(key, 32)))
-
     st = toy_expectrl.start([0, 1], [0.3, 0.3])
-    before = [float(score(take(st.learner.actor, i), jax.random.key(9))) for i in range(2)]
+    before = [float(policy_score(toy_expectrl, take(st.learner.actor, i), jax.random.key(9))) for i in range(2)]
     st, _ = toy_expectrl.chunk(st, 0, 30)
     st, m = toy_expectrl.chunk(st, 30, 30)
-    after = [float(score(take(st.learner.actor, i), jax.random.key(9))) for i in range(2)]
+    after = [float(policy_score(toy_expectrl, take(st.learner.actor, i), jax.random.key(9))) for i in range(2)]
     assert max(before) < 35, before  # doing nothing scores ~33: 1 - E[x^2] = 2/3 per step
+    assert min(after) > 44, after
+
+
+def test_bfloat16_compute_learns():
+    """compute_dtype=bfloat16 (bfloat16 matmuls, float32 master weights): the run of
+    test_short_run_learns stays finite, keeps float32 parameters and optimiser state, and its
+    policies pass the same bar (> 44 of 50)."""
+    from conftest import toy_config
+
+    compiled = Compiled(toy_config(algo="expectrl", compute_dtype="bfloat16"))
+    st = compiled.start([0, 1], [0.3, 0.3])
+    st, m = compiled.chunk(st, 0, 60)
+    assert bool(np.all(m["finite"]))
+    ls = st.learner
+    assert all(x.dtype == jnp.float32 for x in jax.tree_util.tree_leaves((ls.actor, ls.critic, ls.actor_targ, ls.critic_targ))
+               if jnp.issubdtype(x.dtype, jnp.floating))
+    assert all(x.dtype == jnp.float32 for x in jax.tree_util.tree_leaves((ls.actor_opt, ls.critic_opt))
+               if jnp.issubdtype(x.dtype, jnp.floating))
+    after = [float(policy_score(compiled, take(ls.actor, i), jax.random.key(9))) for i in range(2)]
     assert min(after) > 44, after
 
 

@@ -75,8 +75,9 @@ def make(config, env) -> Learner:
     C = n_critics(c.algo)
     kind = critic_kind(c.algo)
     obs_dim, act_dim = env.observation_size, env.action_size
-    actor = networks.Actor(tuple(c.hidden), act_dim, H, weight_init=c.init)
-    critic = networks.Critic(tuple(c.hidden), H, weight_init=c.init)
+    dtype = networks.COMPUTE_DTYPES[c.compute_dtype]
+    actor = networks.Actor(tuple(c.hidden), act_dim, H, weight_init=c.init, dtype=dtype)
+    critic = networks.Critic(tuple(c.hidden), H, weight_init=c.init, dtype=dtype)
     actor_tx = optax.adam(c.actor_lr)
     critic_tx = optax.adam(c.critic_lr)
     actor_adam, critic_adam = actor_tx, critic_tx  # flat_update applies these to flat vectors itself
