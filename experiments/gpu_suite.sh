@@ -7,7 +7,7 @@
 # PHASE:
 #   bench    training throughput: the naive row, hopper3 R = 40 and 200 x 100 env slots, R = 40
 #            with each update option (update_unroll=5, fused_adam=true, both, flat_update=true,
-#            compute_dtype=bfloat16); then Rejax's TD3 side by
+#            compute_dtype=bfloat16, gradient_steps=20 batch_size=500); then Rejax's TD3 side by
 #            side (needs rejax: experiments/rejax_compare.py); then the R = 40 row again with
 #            XLA:GPU command buffers for loops and conditionals
 #   update   the update alone (experiments/update_probe.py): R in {1, 40, 200} x the update
@@ -61,7 +61,7 @@ case "$PHASE" in
   bench)
     step 60 "${HOPPER40[@]}" --runs 40,200 --variant update_unroll=5 --variant fused_adam=true \
       --variant update_unroll=5,fused_adam=true --variant flat_update=true --variant compute_dtype=bfloat16 \
-      --variant-only-runs 40 --variant-only-num-envs 100 \
+      --variant gradient_steps=20,batch_size=500 --variant-only-runs 40 --variant-only-num-envs 100 \
       --out "$OUT/bench.json" "$@"
     step 75 rejax_compare.py --seeds 40 --steps 10000 --num-envs 100 --out "$OUT/rejax.json"
     # command buffers (CUDA graphs): fewer kernel launches, same program; its own process,
@@ -70,7 +70,8 @@ case "$PHASE" in
   update)
     step 75 update_probe.py --runs 1,40,200 --variant base --variant update_unroll=5 --variant fused_adam=true \
       --variant update_unroll=5,fused_adam=true --variant flat_update=true --variant flat_update=true,update_unroll=5 \
-      --variant compute_dtype=bfloat16 --variant compute_dtype=bfloat16,flat_update=true --out "$OUT/update.json" "$@"
+      --variant compute_dtype=bfloat16 --variant compute_dtype=bfloat16,flat_update=true \
+      --variant gradient_steps=20,batch_size=500 --variant gradient_steps=50,batch_size=200 --out "$OUT/update.json" "$@"
     XLA_FLAGS="${XLA_FLAGS:-} $CMDBUF" step 100 update_probe.py --runs 40,200 --variant base \
       --variant update_unroll=5,fused_adam=true --label cmdbuf --out "$OUT/update_cmdbuf.json" ;;
   envstep)

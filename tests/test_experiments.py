@@ -195,6 +195,10 @@ def test_precompile_worker_argv_and_bench_variants():
 
     with pytest.raises(ConfigError):
         bench._parse_variant("update_unroll=0")  # validated like the command line
+    # the larger-batch rows of gpu_suite.sh (the same replay ratio, whole delay cycles)
+    assert bench._parse_variant("gradient_steps=20,batch_size=500") == {"gradient_steps": 20, "batch_size": 500}
+    with pytest.raises(ConfigError, match="must be a multiple of policy_delay"):
+        bench._parse_variant("gradient_steps=25,batch_size=400")
 
 
 def test_precompile_workers_die_with_their_parent(tmp_path):
