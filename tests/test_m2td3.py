@@ -316,6 +316,70 @@ def test_soft_m2td3_policy_loss_weights_every_omega_hat_by_p():
     np.testing.assert_array_equal(moved, np.arange(N) == int(k_star))
 
 
+# --------------------------------------------------------------------- learning on the toy's 1-D set
+def _grid_scores(env, policy, omegas, n=32):
+    """Mean return of ``policy`` (obs -> action) over ``n`` episodes at each omega (fixed starts)."""
+    keys = jax.random.split(jax.random.key(9), n)
+
+    def ep(omega, key):
+        def step(carry, _):
+            s, ret = carry
+            s2 = env.step(s, policy(s.obs))
+            return (s2, ret + s2.reward * (1 - s.done)), None
+
+        (_, ret), _ = jax.lax.scan(step, (env.reset(key, omega), 0.0), None, env.episode_length)
+        return ret
+
+    return jax.vmap(lambda o: jnp.mean(jax.vmap(lambda k: ep(o, k))(keys)))(omegas)
+
+
+def _learned_grid_scores(comp, st):
+    tr = comp.trainer
+    out = []
+    for i in range(int(st.steps.shape[0])):
+        sti = take(st, i)
+        p, h = tr.policy_params(sti), tr.policy_head(sti)
+        out.append(np.asarray(jax.jit(lambda: _grid_scores(comp.env, lambda o: tr.scale_action(tr.act(p, o, h)),
+                                                           comp.env.uset.grid(10)))()))
+    return np.array(out)
+
+
+def test_toy_leaves_m2td3_no_worst_case_to_gain_over_td3(toy_td3, toy_m2td3):
+    """Why M2TD3 cannot beat TD3's worst case on the toy's 1-D set: there is nothing to gain.
+
+    The worst case over the mass grid is at the heaviest mass, and the best linear feedback
+    ``a = clip(-k1 x - k2 v)`` tuned for that mass alone (a grid search over k1, k2) bounds from
+    above the worst case any linear feedback policy can reach over the grid (~45.1 per 50-step
+    episode). TD3 trained at the reference mass alone, in 6,000 steps, is already within 1.5 of
+    that bound at its own worst point (measured: 44.3-44.8 over three seeds), so a robust method
+    has at most that to gain here. M2TD3 (with fresh initial states per episode) learns on the
+    same budget: its worst case rises from the untrained ~33 to ~42-43 (measured), below TD3's.
+    With the reference's one initial state per run (``m2td3_fixed_reset=true``) it scored 18-37
+    on the grid: a policy trained from one start does not generalise over starts on this env.
+    """
+    env = toy_td3.env
+    td3 = toy_td3.start([0, 1])
+    untrained = _learned_grid_scores(toy_td3, td3)
+    td3, _ = toy_td3.chunk(td3, 0, 60)
+    m2 = toy_m2td3.start([0, 1])
+    m2, _ = toy_m2td3.chunk(m2, 0, 60)
+    td3_scores, m2_scores = _learned_grid_scores(toy_td3, td3), _learned_grid_scores(toy_m2td3, m2)
+
+    # the bound: min over the grid of the best linear feedback at each mass (>= the best worst
+    # case of any single linear policy); checked at the grid's two ends, where it is smallest
+    ks = jnp.linspace(0.0, 6.0, 25)
+    k1, k2 = (x.ravel() for x in jnp.meshgrid(ks, ks, indexing="ij"))
+    ends = env.uset.grid(10)[jnp.array([0, 9])]
+    linear = jax.jit(jax.vmap(lambda a, b: _grid_scores(env, lambda o: jnp.clip(-(a * o[0] + b * o[1]), -1, 1)[None], ends)))
+    best = np.asarray(linear(k1, k2)).max(0)
+    bound = float(best.min())
+    assert 43.0 < bound < 47.0, best
+    assert np.all(untrained.min(1) < 36), untrained.min(1)
+    assert np.all(td3_scores.min(1) > bound - 1.5), (td3_scores.min(1), bound)  # TD3: within 1.5 of the bound
+    assert np.all(m2_scores.min(1) > 39.0), m2_scores.min(1)  # M2TD3 learns
+    assert np.all(np.argmin(td3_scores, 1) == 9)  # the worst point is the heaviest mass
+
+
 # --------------------------------------------------------------------- the CLI: train, kill, resume, evaluate
 TOY_CLI = ["env=pointmass", "algo=m2td3", "steps=1500", "learning_starts=500", "hidden=16,16", "num_envs=4",
            "chunk_steps=500", "ckpt_every=500", "buffer_size=5000", "batch_size=32", "progress=false", "seeds=2"]
