@@ -65,6 +65,18 @@ def extreme_points(set_name: str, xml_values: dict) -> list[tuple[str, np.ndarra
     return full
 
 
+ACTION_KINDS = ("random", "bang-bang")
+
+
+def action(kind: str, u, lo, hi):
+    """The action of ``kind`` from uniform draws ``u`` in [0, 1) (shape broadcasting with the
+    control range ``lo``, ``hi``): ``random`` is uniform over the range, ``bang-bang`` a
+    random sign at full control per actuator (the bound ``lo`` where ``u < 0.5``, else ``hi``)."""
+    if kind not in ACTION_KINDS:
+        raise ValueError(f"action kind must be one of {ACTION_KINDS}, got {kind!r}")
+    return np.where(u < 0.5, lo, hi) if kind == "bang-bang" else lo + u * (hi - lo)
+
+
 GYM_IDS = {"ant": "Ant-v4", "halfcheetah": "HalfCheetah-v4", "hopper": "Hopper-v4", "walker2d": "Walker2d-v4",
            "humanoidstandup": "HumanoidStandup-v4"}
 
@@ -101,8 +113,7 @@ def counts(base, omega, kind, seed, steps, ls):
     g.reset(seed=seed)
     out = []
     for _ in range(steps):
-        u = rng.uniform(size=lo.shape)
-        a = np.where(u < 0.5, lo, hi) if kind == "bang-bang" else lo + u * (hi - lo)
+        a = action(kind, rng.uniform(size=lo.shape), lo, hi)
         g.data.ctrl[:] = a
         for _ in range(g.frame_skip):
             mujoco.mj_step(g.model, g.data)
@@ -126,7 +137,7 @@ def main(argv=None):
         t0 = time.time()
         xml = xml_values(base)
         for set_name in SETS[base]:
-            for kind in ("random", "bang-bang"):
+            for kind in ACTION_KINDS:
                 worst, hist, where = 0, {}, None
                 for label, omega in extreme_points(set_name, xml):
                     for s in range(a.seeds):

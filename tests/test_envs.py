@@ -172,13 +172,13 @@ def check_ant_without_contact_forces(ce, omega, acts):
     assert worst(dict(obs=obs[None], obs_ref=o[None], rew=np.array([float(reward)]), rew_ref=np.array([r]))) <= TOL["resync"]["ant"]
 
 
-@pytest.mark.parametrize("base", [b for b in BASES if b != "humanoidstandup"])
+@pytest.mark.parametrize("base", BASES)
 def test_parity_at_the_corners_of_the_box(base):
     """Where worst cases are decided: the set-3 box's all-low and all-high corners (the compiled
     env, no compile of its own), resynced from a mid-episode state, obs and reward within the
     same tolerances as at the reference, terminations equal. Measured worst (2-core CPU): ant
     5.1e-4 / 9.2e-6, halfcheetah 2.7e-5 / 1.8e-5, hopper 7.4e-6 / 5.5e-6, walker2d 9.2e-6 /
-    1.7e-5 (low / high corner). HumanoidStandup's corners are not in it yet: not run here."""
+    1.7e-5, humanoidstandup 5.2e-5 / 6.3e-3 (low / high corner; tolerance 1e-2)."""
     ce = compiled(UNDER_TEST[base])
     uset = ce.env.uset
     acts = actions(base, N_STEPS, seed=2)
