@@ -24,7 +24,7 @@ the CPU in float32, the line search at the shipped ``ls_iterations`` (8):
 ``--xml-ls`` adds (c): 100 iterations with the XML's line search 50 (its own compile), the
 XML's own settings, with the shipped caps' agreement against it.
 
-    nice -n 10 python experiments/solver_corners_mjx.py --envs hopper --steps 100 --seeds 1
+    nice -n 10 python experiments/solver_corners_mjx.py --envs hopper --steps 100 --seeds 2 --check-stock
 """
 
 from __future__ import annotations
@@ -134,18 +134,18 @@ def _where(mask, a, b):
     return jax.tree.map(lambda x, y: jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)) > 0, x, y), a, b)
 
 
-def rollout(base, table, steps, iterations, ls, caps):
+def rollout(base, points, steps, iterations, ls, caps):
     """Obs, rewards, terminations and iteration counts of every slot over ``steps`` env steps,
     for each cap in ``caps`` (``None``: the stock solver at ``iterations``; else the counting
     copy under the cap, one program for every cap)."""
     env = envs.make(SETS[base][2], solver_iterations=iterations, ls_iterations=ls)
-    omegas = jnp.asarray(np.stack([t[2] for t in table]), jnp.float32)
-    n = len(table)
+    omegas = jnp.asarray(np.stack([t[2] for t in points]), jnp.float32)
+    n = len(points)
     ctrl = np.asarray(env.sys.mj_model.actuator_ctrlrange, np.float64)
     lo, hi = ctrl[:, 0], ctrl[:, 1]
-    bang = np.array([t[3] == "bang-bang" for t in table])[:, None]
+    bang = np.array([t[3] == "bang-bang" for t in points])[:, None]
     base_keys = jax.vmap(lambda s, i: jax.random.fold_in(jax.random.PRNGKey(s), i))(
-        jnp.asarray([t[4] for t in table]), jnp.arange(n))
+        jnp.asarray([t[4] for t in points]), jnp.arange(n))
     stock = caps == [None]
     solver = (lambda cap: contextlib.nullcontext()) if stock else counting_solver
 
@@ -211,23 +211,24 @@ C_RESULTS = os.path.join("experiments", "results", "solver_corners_c", "solver_c
 
 def table(result: dict, c_path: str = C_RESULTS) -> str:
     """The docs' table: per env and set, MJX's and MuJoCo C's largest counts (random / bang-bang),
-    the shipped cap, its margin over the larger count, and the cap's agreement with 100."""
+    the shipped cap (today's; in brackets the cap of the run where it differs), its margin over
+    the larger count, and the run's cap's agreement with 100."""
     with open(c_path) as f:
         c_rows = {(r["env"], r["set"], r["actions"]): r["largest"] for r in json.load(f)["rows"]}
     by = {}
     for r in result["rows"]:
         by.setdefault((r["env"], r["set"]), {})[r["actions"]] = r
     lines = ["| env | set | MJX random / bang-bang | MuJoCo C random / bang-bang | cap | margin | "
-             "cap vs 100: bit-identical slots, max abs obs / reward diff |", "|---|---|---|---|---|---|---|"]
+             "run's cap vs 100: bit-identical slots, max abs obs / reward diff |", "|---|---|---|---|---|---|---|"]
     for (env, set_name), rs in by.items():
         mjx_n = [rs[k]["largest"] for k in ACTION_KINDS]
         c_n = [c_rows.get((env, set_name, k)) for k in ACTION_KINDS]
-        cap = rs[ACTION_KINDS[0]]["shipped_cap"]
+        cap, run_cap = envs.SOLVER_DEFAULTS[env]["solver_iterations"], rs[ACTION_KINDS[0]]["shipped_cap"]
         worst = max(mjx_n + [n for n in c_n if n is not None])
         ag = [rs[k]["shipped_vs_100"] for k in ACTION_KINDS]
         same = [tuple(int(x) for x in g["bit_identical_slots"].split("/")) for g in ag]
         lines.append(f"| {env} | {set_name} | {mjx_n[0]} / {mjx_n[1]} | "
-                     f"{' / '.join('-' if n is None else str(n) for n in c_n)} | {cap} | "
+                     f"{' / '.join('-' if n is None else str(n) for n in c_n)} | {cap}{'' if cap == run_cap else f' (run at {run_cap})'} | "
                      f"{cap - worst:+d} ({cap / worst:.1f}x) | {sum(a for a, _ in same)}/{sum(b for _, b in same)}, "
                      f"{max(g['max_obs_diff'] for g in ag):.1e} / {max(g['max_reward_diff'] for g in ag):.1e} |")
     return "\n".join(lines)
@@ -251,7 +252,8 @@ def main(argv=None):
         for path in a.merge:
             with open(path) as f:
                 parts.append(json.load(f))
-        result = {**parts[0], "rows": [r for q in parts for r in q["rows"]],
+        result = {**{k: v for k, v in parts[0].items() if k not in ("steps", "seeds", "xml_ls")},
+                  "rows": [r for q in parts for r in q["rows"]],
                   "timing": {k: v for q in parts for k, v in q["timing"].items()},
                   "checks": {k: v for q in parts for k, v in q["checks"].items()},
                   "runs": [{k: q[k] for k in ("steps", "seeds", "xml_ls")} | {"envs": sorted(q["timing"])}
@@ -264,19 +266,19 @@ def main(argv=None):
             p.error(f"unknown env {base!r}; valid: {','.join(SETS)}")
     rows, timing, checks = [], {}, {}
     for base in a.envs.split(","):
-        table = slots(base, a.seeds)
+        points = slots(base, a.seeds)
         cap = envs.SOLVER_DEFAULTS[base]["solver_iterations"]
         cap_ls = envs.SOLVER_DEFAULTS[base]["ls_iterations"]
-        ref, shipped = rollout(base, table, a.steps, XML_ITERATIONS, cap_ls, [XML_ITERATIONS, cap])
+        ref, shipped = rollout(base, points, a.steps, XML_ITERATIONS, cap_ls, [XML_ITERATIONS, cap])
         runs = {"counting (100 and the cap)": ref}
         xml = stock = None
         if a.xml_ls:
-            xml, = rollout(base, table, a.steps, XML_ITERATIONS, XML_LS, [XML_ITERATIONS])
+            xml, = rollout(base, points, a.steps, XML_ITERATIONS, XML_LS, [XML_ITERATIONS])
             runs["xml (100 / 50)"] = xml
         if a.check_stock:
-            stock, = rollout(base, table, a.steps, cap, cap_ls, [None])
+            stock, = rollout(base, points, a.steps, cap, cap_ls, [None])
             runs["stock solver at the cap"] = stock
-            checks[base] = dict(stock_vs_copy_at_cap=agreement(stock, shipped, list(range(len(table)))))
+            checks[base] = dict(stock_vs_copy_at_cap=agreement(stock, shipped, list(range(len(points)))))
             print(json.dumps(checks[base]), flush=True)
         if a.raw:
             np.savez_compressed(a.raw, **{f"{run}_{k}": r[k] for run, r in
@@ -286,11 +288,11 @@ def main(argv=None):
         timing[base]["shipped cap (same program)"] = dict(run_s=shipped["run_s"])
         for set_name in SETS[base]:
             for kind in ACTION_KINDS:
-                idx = [i for i, t in enumerate(table) if t[0] == set_name and t[3] == kind]
+                idx = [i for i, t in enumerate(points) if t[0] == set_name and t[3] == kind]
                 niter = ref["niter"][idx]
                 worst = int(niter.max())
                 i, _ = np.unravel_index(int(np.argmax(niter)), niter.shape)
-                where = (table[idx[i]][1], [round(float(x), 3) for x in table[idx[i]][2]])
+                where = (points[idx[i]][1], [round(float(x), 3) for x in points[idx[i]][2]])
                 ks, ns = np.unique(niter, return_counts=True)
                 row = dict(env=base, set=set_name, actions=kind, points=len(idx) // a.seeds, largest=worst, at=where,
                            env_steps=int(niter.size),

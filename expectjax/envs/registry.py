@@ -24,16 +24,18 @@ TOY_ENVS = (TOY_ENV, "pointmass2", "pointmass3")  # the same with a 1-, 2- and 3
 # a batch and for every line-search iteration. First chosen with experiments/env_solver_probe.py
 # at the XMLs' own parameters (below Ant 8 / HalfCheetah 4 / Hopper 2 / Walker 4 /
 # HumanoidStandup 8 iterations the Newton loop is cut before convergence); then checked at the
-# corners and edges of every set's box with experiments/solver_corners_c.py, where the largest
-# count seen was Ant 7, HalfCheetah 7, Hopper 4, Walker 6, HumanoidStandup 8 (docs/envs.md). Caps:
-# the larger of the previous cap and max(1.5 x that count, count + 2), rounded up to even.
+# corners and edges of every set's box with experiments/solver_corners_c.py (MuJoCo C) and
+# experiments/solver_corners_mjx.py (MJX, every solve of a physics step, RK4 stages included),
+# where the largest count seen (the larger of the two engines') was Ant 8, HalfCheetah 8,
+# Hopper 5, Walker 7, HumanoidStandup 9 (docs/envs.md). Caps: the larger of the previous cap
+# and max(1.5 x that count, count + 2), rounded up to even.
 # ls_iterations 8, twice the smallest value that was exact for Ant, HalfCheetah, Hopper and
 # HumanoidStandup (Walker: within 1e-4 of ls=50 over 50 steps, 7e-4 from Gymnasium).
 SOLVER_DEFAULTS: dict[str, dict[str, int]] = {
     "ant": dict(solver_iterations=16, ls_iterations=8),
     "halfcheetah": dict(solver_iterations=12, ls_iterations=8),
-    "hopper": dict(solver_iterations=6, ls_iterations=8),
-    "walker2d": dict(solver_iterations=10, ls_iterations=8),
+    "hopper": dict(solver_iterations=8, ls_iterations=8),
+    "walker2d": dict(solver_iterations=12, ls_iterations=8),
     "humanoidstandup": dict(solver_iterations=16, ls_iterations=8),
 }
 
