@@ -54,6 +54,7 @@ class _Common:
     update_unroll: int = 1  # unroll factor of the scan over delay cycles (and the cycle's own critic steps when > 1)
     fused_adam: bool = False  # one Adam pass over each network's parameters flattened into one vector (optax.flatten)
     flat_update: bool = False  # TD3 family: parameters, targets and Adam moments as flat vectors over an iteration's gradient steps (one Adam pass per network step, one Polyak pass over both targets; implies fused_adam's optimiser state)
+    batched_resets: bool = False  # compute an iteration's env resets for all its env steps in one batched call before them (the same states; not for m2td3)
     # --- networks' arithmetic (changes the numbers, docs/performance.md#throughput-levers) ---
     compute_dtype: str = "float32"  # TD3 family: float32 | bfloat16 matmuls and activations on float32 master weights (parameters, Adam and losses stay float32)
     # --- physics ---------------------------------------------------------------------------
@@ -288,6 +289,9 @@ def validate(c: Config) -> None:
     if c.compute_dtype != "float32" and c.algo not in algos_lib.TD3_FAMILY.names:
         raise ConfigError(f"compute_dtype={c.compute_dtype} applies to the TD3 family ({', '.join(algos_lib.TD3_FAMILY.names)}); "
                           f"got algo={c.algo}")
+    if c.batched_resets and c.algo in algos_lib.M2TD3.names:
+        raise ConfigError(f"batched_resets=true is refused for algo={c.algo}: its reset omegas depend on the learner state "
+                          "at each episode's end, so they cannot be computed ahead")
     if c.flat_update and c.algo not in algos_lib.TD3_FAMILY.names:
         raise ConfigError(f"flat_update=true applies to the TD3 family ({', '.join(algos_lib.TD3_FAMILY.names)}); got algo={c.algo}")
     algos_lib.get(c.algo).validate(c)  # the algorithm's own keys (expectjax/algos)

@@ -96,6 +96,8 @@ def make_train(config: Config, env) -> Trainer:
     obs_dim, act_dim = env.observation_size, env.action_size
     omega_dim = len(env.uset.reference) if L.store_omega else 0
     col = make_collector(env, L, N)
+    if c.batched_resets and L.omega_needs_state:
+        raise ValueError(f"batched_resets=true needs reset omegas that do not read the learner state; algo={c.algo}'s do")
 
     def init(key, alpha) -> TrainState:
         k_actor, k_critic, k_env, k_slots, key = jax.random.split(key, 5)
@@ -115,8 +117,8 @@ def make_train(config: Config, env) -> Trainer:
         )
 
     def collect_step(ts: TrainState, x):
-        key, warmup = x
-        return col.step(ts, key, warmup)
+        key, warmup = x[0], x[1]
+        return col.step(ts, key, warmup, *x[2:])  # x[2]: this step's resets (batched_resets)
 
     def learn(ts: TrainState, key):
         ls, m = L.update(ts.learner, ts.replay, key)
@@ -131,7 +133,10 @@ def make_train(config: Config, env) -> Trainer:
         # num_envs switches to the policy inside an iteration, as SB3 does)
         warmup = it * c.train_freq + jnp.arange(env_steps_per_iter) * N < c.learning_starts
         keys = jax.random.split(k_collect, env_steps_per_iter)
-        ts, (tr, ret_sum, n_done) = jax.lax.scan(collect_step, ts, (keys, warmup))
+        xs = (keys, warmup)
+        if c.batched_resets:  # every env step's resets in one batched call, the same keys and omegas
+            xs = xs + (jax.vmap(lambda k, w: col.reset_slots(ts.learner, ts.slots, col.reset_key(k), w, ts.reset_key))(keys, warmup),)
+        ts, (tr, ret_sum, n_done) = jax.lax.scan(collect_step, ts, xs)
         flat = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), tr)  # (T * N, ...)
         ts = ts.replace(replay=replay.insert(ts.replay, *flat), steps=ts.steps + c.train_freq)
         do_learn = (it + 1) * c.train_freq > c.learning_starts

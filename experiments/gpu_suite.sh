@@ -7,9 +7,10 @@
 # PHASE:
 #   bench    training throughput: the naive row, hopper3 R = 40 and 200 x 100 env slots, R = 40
 #            with each update option (update_unroll=5, fused_adam=true, both, flat_update=true,
-#            compute_dtype=bfloat16, gradient_steps=20 batch_size=500); then Rejax's TD3 side by
-#            side (needs rejax: experiments/rejax_compare.py); then the R = 40 row again with
-#            XLA:GPU command buffers for loops and conditionals
+#            compute_dtype=bfloat16, gradient_steps=20 batch_size=500); R = 40 x 1 env slot with
+#            and without batched_resets=true; then Rejax's TD3 side by side (needs rejax:
+#            experiments/rejax_compare.py); then the R = 40 row again with XLA:GPU command
+#            buffers for loops and conditionals
 #   update   the update alone (experiments/update_probe.py): R in {1, 40, 200} x the update
 #            options (update_unroll, fused_adam, flat_update, compute_dtype), then R in {40, 200}
 #            with command buffers (compiles in seconds: no MJX)
@@ -63,6 +64,9 @@ case "$PHASE" in
       --variant update_unroll=5,fused_adam=true --variant flat_update=true --variant compute_dtype=bfloat16 \
       --variant gradient_steps=20,batch_size=500 --variant-only-runs 40 --variant-only-num-envs 100 \
       --out "$OUT/bench.json" "$@"
+    # the paper's one-slot sequencing batched over runs, with and without batched resets
+    step 30 bench.py --envs hopper3 --runs 40 --num-envs 1 --iters 8 --skip-naive --variant batched_resets=true \
+      --out "$OUT/bench_resets.json"
     step 75 rejax_compare.py --seeds 40 --steps 10000 --num-envs 100 --out "$OUT/rejax.json"
     # command buffers (CUDA graphs): fewer kernel launches, same program; its own process,
     # since XLA_FLAGS is read when jax starts

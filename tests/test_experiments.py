@@ -268,4 +268,4 @@ def test_gpu_suite_needs_out_and_a_known_phase(tmp_path):
     assert line.endswith(f"--out {tmp_path / 'o'}/env_step.json --envs humanoidstandup")
     r = suite("bench", OUT=str(tmp_path / "o"))
     scripts = [x.split()[0].rsplit("/", 1)[-1] for x in r.stdout.splitlines() if ".py" in x]
-    assert r.returncode == 0 and scripts == ["bench.py", "rejax_compare.py", "bench.py"]
+    assert r.returncode == 0 and scripts == ["bench.py", "bench.py", "rejax_compare.py", "bench.py"]

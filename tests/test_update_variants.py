@@ -1,4 +1,4 @@
-"""The speed options of the update program compute the same thing as the plain program."""
+"""The speed options of the training program compute the same thing as the plain program."""
 
 import jax
 import numpy as np
@@ -80,3 +80,28 @@ def test_flat_update_needs_the_td3_family():
 
     with pytest.raises(ConfigError, match="flat_update=true applies to the TD3 family"):
         config_lib.make(env="pointmass", algo="sac", flat_update=True)
+
+
+def test_batched_resets_give_the_same_training_bit_for_bit():
+    """batched_resets=true computes an iteration's resets for all its env steps in one batched
+    call before them (here 25 steps x 4 slots): the same keys and omegas (dr=true draws them), so
+    the whole training state after warm-up and learning iterations is the plain program's."""
+    plain, batched = (Compiled(toy_config(algo="expectrl", dr=True, batched_resets=b)) for b in (False, True))
+    (st0, m0), (st1, m1) = _train(plain), _train(batched)
+    assert float(np.sum(m0["episodes"])) > 20  # episodes ended and restarted in every run
+    assert len(np.unique(np.asarray(st0.env_state.info["omega"]))) > 1  # DR drew different omegas
+    raw = lambda x: jax.random.key_data(x) if jax.numpy.issubdtype(x.dtype, jax.dtypes.prng_key) else x  # noqa: E731
+    a, b = jax.tree_util.tree_leaves(st0), jax.tree_util.tree_leaves(st1)
+    assert len(a) == len(b) == 77
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(raw(x), raw(y))
+    for k in m0:
+        np.testing.assert_array_equal(m0[k], m1[k])
+
+
+def test_batched_resets_refused_for_m2td3():
+    from expectjax import config as config_lib
+    from expectjax.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="batched_resets=true is refused for algo=m2td3"):
+        config_lib.make(env="pointmass", algo="m2td3", batched_resets=True)

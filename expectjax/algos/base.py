@@ -34,7 +34,9 @@ iteration schedule, chunks and their metrics. The learner owns the rest, as Brax
 
 Flags: ``store_omega`` (the replay keeps each transition's omega), ``timeouts_terminal``
 (time-outs stored as terminal, M2TD3's reference; else they bootstrap), ``fixed_reset`` (every
-episode starts from one initial state per run, M2TD3's reference re-seeding).
+episode starts from one initial state per run, M2TD3's reference re-seeding), ``omega_needs_state``
+(``sample_omega`` reads the learner state or the slots, so an iteration's resets cannot be
+computed ahead of its env steps: ``batched_resets`` is refused).
 
 Everything here is pure and unbatched over runs: the loop is vmapped over runs by the caller.
 """
@@ -67,3 +69,4 @@ class Learner:
     timeouts_terminal: bool
     fixed_reset: bool
     parts: Any  # the algorithm's own pure functions, for tests and probes (e.g. TD3's critic_step)
+    omega_needs_state: bool = False  # sample_omega reads the learner state or slots (M2TD3): no batched_resets

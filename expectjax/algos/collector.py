@@ -44,8 +44,9 @@ def tree_where(cond, a, b):
 @dataclasses.dataclass(frozen=True)
 class Collector:
     reset_slots: Callable  # (ls, slots, key, warmup, reset_key) -> env states of every slot, at fresh omegas
-    step: Callable  # (ts, key, warmup) -> (ts, (transition, return_sum, n_done)): one batched env step
+    step: Callable  # (ts, key, warmup[, resets]) -> (ts, (transition, return_sum, n_done)): one batched env step
     scale_action: Callable  # [-1, 1] -> the env's control range
+    reset_key: Callable  # step key -> the key step's reset_slots uses
 
 
 def make_collector(env, learner: Learner, num_envs: int) -> Collector:
@@ -64,9 +65,11 @@ def make_collector(env, learner: Learner, num_envs: int) -> Collector:
             keys = jnp.broadcast_to(reset_key, (N,))
         return jax.vmap(env.reset)(keys, omegas)
 
-    def step(ts, key, warmup):
+    def step(ts, key, warmup, resets=None):
         """One batched env step of a run's TrainState ``ts`` (its env_state, ep_return,
-        ep_length, learner, slots and reset_key fields): ``(ts, (transition, return_sum, n_done))``."""
+        ep_length, learner, slots and reset_key fields): ``(ts, (transition, return_sum, n_done))``.
+        ``resets``: the fresh env states of this step, computed ahead (``batched_resets``:
+        ``reset_slots`` at this step's reset key), else computed here."""
         k_noise, k_rand, k_reset, k_learner = jax.random.split(key, 4)
         obs = ts.env_state.obs
         a = learner.explore(ts.learner, ts.slots, obs, k_noise)
@@ -79,7 +82,7 @@ def make_collector(env, learner: Learner, num_envs: int) -> Collector:
         ls, slots = learner.end_episodes(ts.learner, ts.slots, done, ep_return, ep_length, warmup, k_learner)
         transition = Transition(obs, a, nxt.reward, nxt.obs, term, ts.env_state.info["omega"] if learner.store_omega else None)
         ts = ts.replace(
-            env_state=tree_where(done, reset_slots(ls, slots, k_reset, warmup, ts.reset_key), nxt),
+            env_state=tree_where(done, reset_slots(ls, slots, k_reset, warmup, ts.reset_key) if resets is None else resets, nxt),
             ep_return=jnp.where(done, 0.0, ep_return),
             ep_length=jnp.where(done, 0, ep_length),
             learner=ls,
@@ -87,4 +90,8 @@ def make_collector(env, learner: Learner, num_envs: int) -> Collector:
         )
         return ts, (transition, jnp.sum(jnp.where(done, ep_return, 0.0)), jnp.sum(done))
 
-    return Collector(reset_slots=reset_slots, step=step, scale_action=scale_action)
+    def reset_key(key):
+        """The reset key ``step`` derives from its key (the split above)."""
+        return jax.random.split(key, 4)[2]
+
+    return Collector(reset_slots=reset_slots, step=step, scale_action=scale_action, reset_key=reset_key)

@@ -361,6 +361,7 @@ def make(config, env) -> Learner:
         update=update, metric_names=("critic_loss", "actor_loss", "q", "worst_q"), state_metrics=state_metrics,
         params_finite=params_finite, act=act, policy=policy, saved=saved, value=value, actor=actor,
         store_omega=True, timeouts_terminal=c.m2td3_timeouts_terminal, fixed_reset=c.m2td3_fixed_reset,
+        omega_needs_state=True,
         parts=Parts(critic=critic, lo=lo, hi=hi, targets=targets, critic_step=critic_step, actor_step=actor_step,
                     end_episode=end_episode),
     )
