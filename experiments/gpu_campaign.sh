@@ -1,26 +1,25 @@
 #!/usr/bin/env bash
-# Campaign invocations side by side on one GPU, in the background, with their results collected.
+# Campaign invocations queued in the background on one GPU, with their results collected.
 #
 #   bash experiments/gpu_campaign.sh start NAME 'SCRIPT KEY=VALUE ...' [NAME '...' ...]
 #   OUT=FOLDER bash experiments/gpu_campaign.sh sync [WAIT_S]
 #   bash experiments/gpu_campaign.sh stop
 #
-# start: each NAME runs `python experiments/SCRIPT KEY=VALUE ...` (reproduce.py gets
-#   work=runs/campaign/NAME, one work folder each, since a work folder holds one campaign) in its
-#   own session (setsid), so it outlives the shell that started it (a device call that ends, a
-#   closed terminal); its output goes to runs/campaign/NAME.log. Each process gets a share of the
-#   GPU's memory (MEM_FRACTION, default 0.2) instead of JAX's 75 % preallocation, so several fit
-#   on one card. A campaign's cells are one program each, and a program of a few runs leaves the
-#   GPU partly idle, so independent invocations (e.g. one per method) side by side finish sooner
-#   in total than one after another; each one skips cells that are already finished.
-# sync: waits up to WAIT_S seconds (default 0) or until every started process has exited, then
-#   copies the campaigns' small result folders (their out=, default experiments/results/
-#   reproduction) and the logs to OUT, and prints, per NAME, whether it is running, its exit
-#   status and its newest training step per cell (from the training folders' metrics.jsonl).
-# stop: SIGTERM to every started process: a training in flight checkpoints and exits, resumable.
+# start: one background process session (setsid), which outlives the shell that started it (a
+#   remote call that ends, a closed terminal), runs `python experiments/SCRIPT KEY=VALUE ...` for
+#   each NAME, one after another (processes sharing a GPU time-slice it: three trainings at once
+#   each ran ~5x slower than alone, docs/performance.md); reproduce.py gets work=runs/campaign/NAME
+#   (a work folder holds one campaign). NAME's output goes to runs/campaign/NAME.log, its exit
+#   status to NAME.rc. A rerun of the same campaign skips its finished cells.
+# sync: waits up to WAIT_S seconds (default 0) or until the queue has finished, then copies the
+#   campaigns' small result folders (their out=, default experiments/results/reproduction) and
+#   the logs to OUT, and prints, per NAME, whether it is queued, running or done (exit status),
+#   and its newest training step per cell (from the training folders' metrics.jsonl).
+# stop: SIGTERM to the queue: the training in flight checkpoints and exits (resumable), the
+#   rest of the queue does not start.
 #
-# Example: Table 1's hopper cells, one process per method:
-#   for m in td3 td3_single expectrl auto; do set -- "$@" "$m" "reproduce.py table=1 envs=hopper methods=$m progress=false"; done
+# Example: Table 1's hopper cells, one invocation per method:
+#   for m in td3_single expectrl td3 auto; do set -- "$@" "$m" "reproduce.py table=1 envs=hopper methods=$m progress=false"; done
 #   bash experiments/gpu_campaign.sh start "$@"
 set -u
 PY=${PY:-python}
@@ -31,50 +30,57 @@ usage="usage: gpu_campaign.sh start NAME 'SCRIPT KEY=VALUE ...' [...] | OUT=FOLD
 cmd=$1; shift
 mkdir -p "$DIR"
 
-alive() { local p; p=$(cat "$DIR/$1.pid" 2>/dev/null) && kill -0 "$p" 2>/dev/null; }
+queue_alive() { local p; p=$(cat "$DIR/queue.pid" 2>/dev/null) && kill -0 "$p" 2>/dev/null; }
 
 case "$cmd" in
   start)
     { [ $# -ge 2 ] && [ $(( $# % 2 )) -eq 0 ]; } || { echo "gpu_campaign.sh start: give NAME 'SCRIPT KEY=VALUE ...' pairs; $usage" >&2; exit 2; }
+    if queue_alive; then echo "gpu_campaign.sh: a queue is already running (pid $(cat "$DIR/queue.pid")); stop it or wait" >&2; exit 2; fi
+    rm -f "$DIR"/*.rc "$DIR"/*.cmd "$DIR"/*.started "$DIR/queue.names"
+    names=()
     while [ $# -gt 0 ]; do
       name=$1 line=$2; shift 2
       [[ "$name" =~ ^[A-Za-z0-9_.-]+$ ]] || { echo "gpu_campaign.sh: NAME '$name' must be letters, digits, _ . -" >&2; exit 2; }
       read -r -a words <<< "$line"
       script=${words[0]:-}
       [ -f "$ROOT/experiments/$script" ] || { echo "gpu_campaign.sh: experiments/$script does not exist" >&2; exit 2; }
-      if alive "$name"; then echo "gpu_campaign.sh: $name is already running (pid $(cat "$DIR/$name.pid"))" >&2; continue; fi
-      work=; [ "$script" != reproduce.py ] || work="work=$DIR/$name"  # one work folder (lock) each
-      rm -f "$DIR/$name.rc"; echo "$line" > "$DIR/$name.cmd"
-      (cd "$ROOT" && XLA_PYTHON_CLIENT_MEM_FRACTION=${MEM_FRACTION:-0.2} PYTHONUNBUFFERED=1 \
-        setsid bash -c '"$1" "experiments/$2" "${@:3}"; echo $? > "'"$DIR/$name"'.rc"' _ \
-        "$PY" "$script" "${words[@]:1}" $work > "$DIR/$name.log" 2>&1 < /dev/null &
-        echo $! > "$DIR/$name.pid")
-      echo "started $name (pid $(cat "$DIR/$name.pid")): $PY experiments/$line $work"
-    done ;;
+      work=; [ "$script" != reproduce.py ] || work=" work=$DIR/$name"  # one work folder (lock) each
+      echo "$line$work" > "$DIR/$name.cmd"
+      names+=("$name")
+    done
+    printf '%s\n' "${names[@]}" > "$DIR/queue.names"
+    (cd "$ROOT" && PYTHONUNBUFFERED=1 setsid bash -c '
+      dir=$1 py=$2
+      while read -r name; do
+        read -r -a words < "$dir/$name.cmd"
+        touch "$dir/$name.started"
+        "$py" "experiments/${words[0]}" "${words[@]:1}" > "$dir/$name.log" 2>&1 < /dev/null
+        echo $? > "$dir/$name.rc"
+      done < "$dir/queue.names"' _ "$DIR" "$PY" > "$DIR/queue.log" 2>&1 < /dev/null &
+      echo $! > "$DIR/queue.pid")
+    for name in "${names[@]}"; do echo "queued $name: $PY experiments/$(cat "$DIR/$name.cmd")"; done
+    echo "queue pid $(cat "$DIR/queue.pid")" ;;
   sync)
     [ -n "${OUT:-}" ] || { echo "gpu_campaign.sh sync: OUT is not set; set OUT=FOLDER" >&2; exit 2; }
     wait_s=${1:-0}
     [[ "$wait_s" =~ ^[0-9]+$ ]] || { echo "gpu_campaign.sh sync: WAIT_S='$wait_s' is not a whole number of seconds" >&2; exit 2; }
     end=$((SECONDS + wait_s))
-    while [ $SECONDS -lt $end ]; do
-      any=0; for f in "$DIR"/*.pid; do [ -e "$f" ] && alive "$(basename "$f" .pid)" && any=1; done
-      [ $any -eq 1 ] || break
-      sleep 10
-    done
+    while [ $SECONDS -lt $end ] && queue_alive; do sleep 10; done
     mkdir -p "$OUT/logs"
-    for f in "$DIR"/*.pid; do
-      [ -e "$f" ] || continue
-      name=$(basename "$f" .pid)
+    while read -r name; do
       cp "$DIR/$name.log" "$OUT/logs/" 2>/dev/null
-      if alive "$name"; then state=running; else state="exited rc=$(cat "$DIR/$name.rc" 2>/dev/null || echo '?')"; fi
+      if [ -e "$DIR/$name.rc" ]; then state="done rc=$(cat "$DIR/$name.rc")"
+      elif [ -e "$DIR/$name.started" ] && queue_alive; then state=running
+      elif queue_alive; then state=queued
+      else state="not run (queue stopped)"; fi
       echo "== $name: $state"
       for m in "$DIR/$name"/*/*/metrics.jsonl; do
         [ -e "$m" ] || continue
         echo "   ${m#"$DIR/$name/"}: $(tail -n 1 "$m" | grep -o '"step": *[0-9]*' | head -n 1)"
       done
-      tail -n 3 "$DIR/$name.log" | sed 's/^/   | /'
-    done
-    # the campaigns' out= folders (small files): each log names its own in its argv; default
+      [ -e "$DIR/$name.log" ] && tail -n 3 "$DIR/$name.log" | sed 's/^/   | /'
+    done < <(cat "$DIR/queue.names" 2>/dev/null)
+    # the campaigns' out= folders (small files), and the default one
     for o in $(grep -ho 'out=[^ ]*' "$DIR"/*.cmd 2>/dev/null | sort -u | sed 's/^out=//') experiments/results/reproduction; do
       src=$o; [ "${o#/}" != "$o" ] || src=$ROOT/$o
       dst=$OUT/${o#/}
@@ -82,10 +88,7 @@ case "$cmd" in
     done
     nvidia-smi --query-gpu=name,utilization.gpu,memory.used --format=csv,noheader 2>/dev/null | sed 's/^/gpu: /' ;;
   stop)
-    for f in "$DIR"/*.pid; do
-      [ -e "$f" ] || continue
-      name=$(basename "$f" .pid)
-      alive "$name" && kill -TERM -- "-$(cat "$f")" 2>/dev/null && echo "stopped $name"
-    done ;;
+    if queue_alive; then kill -TERM -- "-$(cat "$DIR/queue.pid")" 2>/dev/null && echo "stopped the queue (pid $(cat "$DIR/queue.pid"))"
+    else echo "no queue is running"; fi ;;
   *) echo "gpu_campaign.sh: unknown command '$cmd'; $usage" >&2; exit 2 ;;
 esac
