@@ -72,7 +72,7 @@ case "$PHASE" in
     # since XLA_FLAGS is read when jax starts
     XLA_FLAGS="${XLA_FLAGS:-} $CMDBUF" step 100 "${HOPPER40[@]}" --skip-naive --out "$OUT/bench_cmdbuf.json" ;;
   update)
-    step 75 update_probe.py --runs 1,40,200 --variant base --variant update_unroll=5 --variant fused_adam=true \
+    step 75 update_probe.py --runs 40,200,1 --variant base --variant update_unroll=5 --variant fused_adam=true \
       --variant update_unroll=5,fused_adam=true --variant flat_update=true --variant flat_update=true,update_unroll=5 \
       --variant compute_dtype=bfloat16 --variant compute_dtype=bfloat16,flat_update=true \
       --variant gradient_steps=20,batch_size=500 --variant gradient_steps=50,batch_size=200 --out "$OUT/update.json" "$@"
