@@ -51,6 +51,16 @@ def toy_config(**kw):
     return config_lib.make(**{**TOY, **kw})
 
 
+# The suite's one small MJX training program (hopper1, ExpectRL with DR, two slots, tiny nets),
+# shared by tests/test_algo_digests.py (its recorded digest) and tests/test_train_mjx.py (the
+# training loop on an MJX env): 2 warm-up iterations of 2 transitions, then iterations of 2
+# gradient steps. Two runs, seeds 0 and 1 at alpha 0.3, so both files run the same program
+# (across xdist workers through the session's compilation cache).
+HOPPER1_DR = dict(init="flax", env="hopper1", algo="expectrl", dr=True, num_envs=2, train_freq=2, gradient_steps=2,
+                  learning_starts=4, batch_size=8, buffer_size=64, hidden=[8], chunk_steps=2, steps=100)
+HOPPER1_RUNS = ([0, 1], [0.3, 0.3])
+
+
 class Compiled:
     """A trainer with its jitted, vmapped init and chunk, and a trace counter on chunk."""
 
@@ -71,6 +81,13 @@ class Compiled:
         keys = jnp.stack([jax.random.key(s) for s in seeds])
         alphas = jnp.asarray(alphas if alphas is not None else [0.5] * len(seeds), jnp.float32)
         return self.init(keys, alphas)
+
+
+@pytest.fixture(scope="session")
+def hopper1_expectrl_dr():
+    from expectjax import envs
+
+    return Compiled(config_lib.make(**HOPPER1_DR), envs.make("hopper1"))
 
 
 @pytest.fixture(scope="session")

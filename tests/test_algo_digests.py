@@ -33,15 +33,13 @@ import jaxlib
 import numpy as np
 import pytest
 
-from conftest import Compiled, toy_config
+from conftest import HOPPER1_RUNS, Compiled, toy_config
 
 FIXTURE = Path(__file__).parent / "fixtures" / "algo_digests.json"
 WRITE = os.environ.get("EXPECTJAX_WRITE_DIGESTS") == "1"
 ITERS = 12
 SEEDS, ALPHAS = [0, 1], [0.3, 0.3]
-HOPPER = dict(init="flax", env="hopper1", algo="expectrl", dr=True, num_envs=2, train_freq=2, gradient_steps=2, learning_starts=4,
-              batch_size=8, buffer_size=64, hidden=[8], chunk_steps=2, steps=100)
-HOPPER_ITERS = 4
+HOPPER_ITERS = 4  # conftest.HOPPER1_DR: 2 warm-up and 2 learning iterations
 
 
 def _env_signature() -> dict:
@@ -128,11 +126,8 @@ def test_toy_parameters_match_the_recorded_digest(fixture, request, recorded):
 
 
 @pytest.mark.slow
-def test_hopper_parameters_match_the_recorded_digest(recorded):
-    """One MJX env (hopper1, expectrl with DR, two slots, tiny nets): 2 warm-up and 2 learning
-    iterations of 2 gradient steps."""
-    from expectjax import config as config_lib
-    from expectjax import envs
-
-    c = config_lib.make(**HOPPER)
-    check(recorded, "hopper1_expectrl_dr", _train(Compiled(c, envs.make("hopper1")), HOPPER_ITERS))
+def test_hopper_parameters_match_the_recorded_digest(recorded, hopper1_expectrl_dr):
+    """One MJX env (hopper1, expectrl with DR, two slots, tiny nets: conftest.HOPPER1_DR): 2
+    warm-up and 2 learning iterations of 2 gradient steps."""
+    assert (SEEDS, ALPHAS) == HOPPER1_RUNS
+    check(recorded, "hopper1_expectrl_dr", _train(hopper1_expectrl_dr, HOPPER_ITERS))

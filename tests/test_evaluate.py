@@ -275,20 +275,8 @@ def test_cli_exit_code_through_python_m():
     assert res.returncode == 2 and "no such folder" in res.stderr
 
 
-# ---------------------------------------------------------------------------- MJX
-@pytest.mark.slow
-def test_mjx_hopper1_tiny_grid():
-    """A random-init policy on hopper1 (friction grid of 2 points, 2 episodes of 20 steps)."""
-    envs = pytest.importorskip("expectjax.envs")
-    env = envs.make("hopper1", episode_length=20)
-    trainer = make_train(config_lib.make(env="hopper1", hidden=[8]), env)
-    actor = trainer.actor.init(jax.random.key(0), jnp.zeros((env.observation_size,), jnp.float32))
-    ev = evaluate.make_evaluator(env, evaluate.policy_fn(trainer))
-    res = evaluate.evaluate_grid(ev, actor, 0, points_per_dim=2, episodes=2, key=jax.random.key(0))
-    assert res.returns.shape == (2, 2) and np.all(np.isfinite(res.returns))
-    np.testing.assert_allclose(res.points[:, 0], [0.1, 3.0])
-    assert np.all(res.returns > 0) and np.all(res.returns <= 20 * 4)  # healthy reward 1 + small terms per step
-    assert res.worst == pytest.approx(res.mean.min()) and res.average == pytest.approx(res.mean.mean())
+# The evaluation on an MJX set (hopper1's grid): tests/test_m2td3.py's hopper1 CLI test, which
+# evaluates its trained policy with python -m expectjax.evaluate (one MJX evaluation program).
 
 
 def test_auto_evaluates_every_head_and_reports_the_best(tmp_path):

@@ -414,7 +414,10 @@ def test_cli_trains_resumes_bit_exactly_and_evaluates(tmp_path):
 @pytest.mark.slow
 def test_cli_hopper1_m2td3_smoke_trains_and_evaluate_reports_worst_and_average(tmp_path):
     """The one MJX test of M2TD3: preset=smoke on hopper1 cut to two iterations, then
-    python -m expectjax.evaluate on its folder (2 friction points, 1 episode of <= 30 steps)."""
+    python -m expectjax.evaluate on its folder (2 friction points, 2 episodes of <= 30 steps).
+    It is also the suite's test of the evaluation protocol on an MJX set: the grid's points are
+    the set's bounds, the returns are finite hopper returns, worst and average their min and
+    mean over the points."""
     import json
 
     from cli_helpers import cli
@@ -426,11 +429,16 @@ def test_cli_hopper1_m2td3_smoke_trains_and_evaluate_reports_worst_and_average(t
     assert r.returncode == 0, r.stderr[-3000:]
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert rows[-1]["critic_loss"] is not None and len(rows[-1]["omega_hat"]) == N
-    r = cli([f"run={out}", "grid=2", "episodes=1", "episode_length=30", "progress=false"], module="expectjax.evaluate")
+    r = cli([f"run={out}", "grid=2", "episodes=2", "episode_length=30", "progress=false"], module="expectjax.evaluate")
     assert r.returncode == 0, r.stderr[-3000:]
-    ev = json.loads((out / "eval.json").read_text())["runs"][0]
-    assert ev["worst"] is not None and ev["average"] is not None and ev["worst"] <= ev["average"]
-    assert len(ev["per_point_mean"]) == 2
+    full = json.loads((out / "eval.json").read_text())
+    np.testing.assert_allclose(np.asarray(full["points"])[:, 0], [0.1, 3.0])  # hopper1's friction bounds
+    assert full["eval"]["episodes"] == 2 and full["eval"]["episode_length"] == 30
+    ev = full["runs"][0]
+    means = np.asarray(ev["per_point_mean"])
+    assert means.shape == (2,) and np.all(np.isfinite(means))
+    assert np.all(means > 0) and np.all(means <= 30 * 4)  # healthy reward 1 + small terms per step
+    assert ev["worst"] == pytest.approx(means.min()) and ev["average"] == pytest.approx(means.mean())
 
 
 @pytest.mark.parametrize("env,algo", [("pointmass2", "m2td3"), ("pointmass3", "soft_m2td3")])

@@ -1,11 +1,12 @@
-"""The training loop on an MJX env, where results are made: hopper (control range +-1,
-terminates). HumanoidStandup (control range +-0.4, 17 actuators) is written in CASES but not
-enabled: its program did not finish compiling on the shared 2-core CPU when this was added, so
-it is unverified; enable it by adding it to ENABLED.
+"""The training loop on an MJX env, where results are made: hopper1 (control range +-1,
+terminates, omega drawn per episode with DR), on the suite's one small MJX training program
+(conftest.HOPPER1_DR, shared with the algorithm digest). HumanoidStandup (control range +-0.4,
+17 actuators) is written in CASES and passes (verified: its program compiles in ~6 min on a
+2-core CPU, the tests then take seconds), but is not enabled for that cost; enable it by adding
+it to ENABLED.
 
-One compile of the vmapped init and chunk per env (module-scoped), tiny networks, a few
-iterations: 2 warm-up iterations of 20 transitions (2 slots x 10 steps) with uniform random
-actions, then 2 learning iterations of 2 gradient steps.
+A few iterations: the warm-up iterations (``learning_starts`` transitions of uniform random
+actions), then 2 learning iterations.
 """
 
 import jax
@@ -14,17 +15,17 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from conftest import Compiled
+from conftest import HOPPER1_RUNS, Compiled
 from expectjax import config as config_lib
 
 pytestmark = pytest.mark.slow
 
-CASES = {"hopper": dict(algo="td3", ctrl=1.0), "humanoidstandup": dict(algo="expectrl", ctrl=0.4)}
+CASES = {"hopper1": dict(ctrl=1.0), "humanoidstandup": dict(algo="expectrl", ctrl=0.4)}
 SMALL = dict(num_envs=2, train_freq=20, gradient_steps=2, learning_starts=40, batch_size=8, buffer_size=128,
              hidden=[8], chunk_steps=20, steps=200, init="torch")
 
 
-ENABLED = ("hopper",)
+ENABLED = ("hopper1",)
 
 
 @pytest.fixture(scope="module", params=list(ENABLED))
@@ -32,11 +33,15 @@ def trained(request):
     from expectjax import envs
 
     name = request.param
-    env = envs.make(name)
-    comp = Compiled(config_lib.make(env=name, algo=CASES[name]["algo"], **SMALL), env)
-    st0 = comp.start([0], [0.3])
-    st1, m1 = comp.chunk(st0, 0, 2)  # warm-up: steps 0..39
-    st2, m2 = comp.chunk(st1, 2, 2)  # learning: (2 + 1) * 20 > 40
+    if name == "hopper1":
+        comp = request.getfixturevalue("hopper1_expectrl_dr")
+    else:
+        comp = Compiled(config_lib.make(env=name, algo=CASES[name]["algo"], **SMALL), envs.make(name))
+    c = comp.config
+    warm = c.learning_starts // c.train_freq  # iterations that end at or before learning_starts
+    st0 = comp.start(*HOPPER1_RUNS)
+    st1, m1 = comp.chunk(st0, 0, warm)  # warm-up
+    st2, m2 = comp.chunk(st1, warm, 2)  # learning
     return name, comp, jax.device_get((st0, st1, st2, m1, m2))
 
 
@@ -67,11 +72,12 @@ def test_actions_are_scaled_to_the_control_range(trained):
 
 def test_warmup_actions_are_uniform_over_the_range(trained):
     name, comp, (_, st1, _, m1, _) = trained
-    a = np.asarray(st1.replay.act[0, :40]).ravel()  # the 40 warm-up transitions, in [-1, 1] before scaling
-    assert int(st1.replay.size[0]) == 40 and np.isnan(np.asarray(m1["critic_loss"])[0])  # no learning yet
+    n = comp.config.learning_starts
+    a = np.asarray(st1.replay.act[:, :n]).ravel()  # both runs' warm-up transitions, in [-1, 1] before scaling
+    assert int(st1.replay.size[0]) == n and np.isnan(np.asarray(m1["critic_loss"])[0])  # no learning yet
     assert a.min() >= -1.0 and a.max() <= 1.0
     assert stats.kstest(a, stats.uniform(-1, 2).cdf).pvalue > 1e-3, name
-    scaled = np.asarray(comp.trainer.scale_action(jnp.asarray(a.reshape(40, -1)))).ravel()
+    scaled = np.asarray(comp.trainer.scale_action(jnp.asarray(a.reshape(-1, comp.env.action_size)))).ravel()
     c = CASES[name]["ctrl"]
     assert stats.kstest(scaled, stats.uniform(-c, 2 * c).cdf).pvalue > 1e-3  # uniform over the env's range
 
@@ -85,6 +91,9 @@ def test_learning_moves_parameters_and_stays_finite(trained):
     assert all(np.array_equal(x, y) for x, y in zip(leaves(st0.learner.actor), leaves(st1.learner.actor)))  # warm-up: no update
     assert not all(np.array_equal(x, y) for x, y in zip(leaves(st1.learner.actor), leaves(st2.learner.actor)))
     assert not all(np.array_equal(x, y) for x, y in zip(leaves(st1.learner.critic), leaves(st2.learner.critic)))
-    assert int(ls.n_updates[0]) == 4 and int(ls.n_actor_updates[0]) == 2 and int(st2.steps[0]) == 80
+    c = comp.config
+    warm = c.learning_starts // c.train_freq
+    assert int(ls.n_updates[0]) == 2 * c.gradient_steps and int(ls.n_actor_updates[0]) == c.gradient_steps // c.policy_delay * 2
+    assert int(st2.steps[0]) == (warm + 2) * c.train_freq
     assert np.isfinite(np.asarray(m2["critic_loss"])[0]) and np.isfinite(np.asarray(m2["q"])[0])
     assert comp.traces == 1
