@@ -289,9 +289,6 @@ def validate(c: Config) -> None:
     if c.compute_dtype != "float32" and c.algo not in algos_lib.TD3_FAMILY.names:
         raise ConfigError(f"compute_dtype={c.compute_dtype} applies to the TD3 family ({', '.join(algos_lib.TD3_FAMILY.names)}); "
                           f"got algo={c.algo}")
-    if c.batched_resets and c.algo in algos_lib.M2TD3.names:
-        raise ConfigError(f"batched_resets=true is refused for algo={c.algo}: its reset omegas depend on the learner state "
-                          "at each episode's end, so they cannot be computed ahead")
     if c.flat_update and c.algo not in algos_lib.TD3_FAMILY.names:
         raise ConfigError(f"flat_update=true applies to the TD3 family ({', '.join(algos_lib.TD3_FAMILY.names)}); got algo={c.algo}")
     algos_lib.get(c.algo).validate(c)  # the algorithm's own keys (expectjax/algos)

@@ -25,10 +25,8 @@ import numpy as np
 from brax.envs.base import State
 from flax import struct
 
-__all__ = ["PointMass", "ToySet", "ToySys", "TOY_SET_DIMS", "toy_set"]
+__all__ = ["PointMass", "ToySet", "ToySys", "toy_set"]
 
-#: the toy env names and the dimension of their uncertainty sets
-TOY_SET_DIMS = {"pointmass": 1, "pointmass2": 2, "pointmass3": 3}
 _PARAMS = (("mass", 0.5, 3.0, 1.0), ("drag", 0.0, 0.5, 0.0), ("gain", 0.5, 1.5, 1.0))  # name, low, high, reference
 
 

@@ -94,9 +94,10 @@ def check_envs(names: Sequence[str], allowed: Sequence[str]) -> None:
 
 def set_dim(env: str) -> int:
     from expectjax import envs
+    from expectjax.envs.registry import TOY_SET_DIMS
 
-    if env in envs.TOY_ENVS:
-        return envs.make(env).uset.dim
+    if env in TOY_SET_DIMS:
+        return TOY_SET_DIMS[env]
 
     return envs.uncertainty_set(env).dim
 

@@ -110,6 +110,9 @@ def _validate_m2td3(c) -> None:
                           f"{', '.join(tuple(SET_NAMES) + TOY_ENVS)}")
     if c.dr:
         raise ConfigError(f"algo={c.algo} draws omega itself (omega-hat and its noise); dr=true applies to the TD3 and SAC families only")
+    if c.batched_resets:  # the learner's omega_needs_state (algos/base.py)
+        raise ConfigError(f"batched_resets=true is refused for algo={c.algo}: its reset omegas depend on the learner state "
+                          "at each episode's end, so they cannot be computed ahead")
     if c.alpha is not None:
         raise ConfigError(f"alpha applies to algo=expectrl only; got algo={c.algo} alpha={c.alpha}")
     if c.m2td3_omega_hats < 2:

@@ -57,6 +57,9 @@ def make_collector(env, learner: Learner, num_envs: int) -> Collector:
     def scale_action(a):
         return lo + (a + 1.0) * 0.5 * (hi - lo)
 
+    def _split(key):  # a step's keys: noise, random actions, reset, learner
+        return jax.random.split(key, 4)
+
     def reset_slots(ls, slots, key, warmup, reset_key=None):
         k_omega, k_reset = jax.random.split(key)
         omegas = learner.sample_omega(ls, slots, k_omega, N, warmup)
@@ -70,7 +73,7 @@ def make_collector(env, learner: Learner, num_envs: int) -> Collector:
         ep_length, learner, slots and reset_key fields): ``(ts, (transition, return_sum, n_done))``.
         ``resets``: the fresh env states of this step, computed ahead (``batched_resets``:
         ``reset_slots`` at this step's reset key), else computed here."""
-        k_noise, k_rand, k_reset, k_learner = jax.random.split(key, 4)
+        k_noise, k_rand, k_reset, k_learner = _split(key)
         obs = ts.env_state.obs
         a = learner.explore(ts.learner, ts.slots, obs, k_noise)
         a = jnp.where(warmup, jax.random.uniform(k_rand, a.shape, minval=-1.0, maxval=1.0), a)
@@ -91,7 +94,7 @@ def make_collector(env, learner: Learner, num_envs: int) -> Collector:
         return ts, (transition, jnp.sum(jnp.where(done, ep_return, 0.0)), jnp.sum(done))
 
     def reset_key(key):
-        """The reset key ``step`` derives from its key (the split above)."""
-        return jax.random.split(key, 4)[2]
+        """The reset key ``step`` derives from its key."""
+        return _split(key)[2]
 
     return Collector(reset_slots=reset_slots, step=step, scale_action=scale_action, reset_key=reset_key)

@@ -17,7 +17,8 @@ __all__ = ["ENV_NAMES", "SET_NAMES", "TOY_ENV", "TOY_ENVS", "NAMES", "REGISTRY",
 
 ENV_NAMES: tuple[str, ...] = BASE_ENV_NAMES
 TOY_ENV = "pointmass"  # a seconds-to-compile env for tests and demos (expectjax.toy)
-TOY_ENVS = (TOY_ENV, "pointmass2", "pointmass3")  # the same with a 1-, 2- and 3-D uncertainty set
+TOY_SET_DIMS = {TOY_ENV: 1, "pointmass2": 2, "pointmass3": 3}  # the toy with a 1-, 2- and 3-D uncertainty set
+TOY_ENVS = tuple(TOY_SET_DIMS)
 
 # Constraint-solver settings per env (Newton). The XMLs ask for 100 iterations (PGS 50 for
 # HumanoidStandup) and 50 line-search iterations; under vmap MJX pays for the worst slot of
@@ -71,7 +72,7 @@ def _make_locomotion(name: str, **overrides):
 
 def _make_toy(name: str, **overrides):
     """The point mass; it has no constraint solver, so the solver overrides do not apply to it."""
-    from expectjax.toy import TOY_SET_DIMS, PointMass
+    from expectjax.toy import PointMass
 
     _check_overrides(overrides)
     return PointMass(**{k: v for k, v in overrides.items() if k == "episode_length"}, set_dim=TOY_SET_DIMS[name])
