@@ -99,6 +99,28 @@ def test_batched_resets_give_the_same_training_bit_for_bit():
         np.testing.assert_array_equal(m0[k], m1[k])
 
 
+@pytest.mark.parametrize("algo", ["td3", "expectrl", "sac", "expectsac"])
+@pytest.mark.parametrize("dr", [False, True])
+def test_td3_and_sac_draw_new_episodes_omega_the_same_way(algo, dr):
+    """TD3's and SAC's learners share one omega sampler (algos/base.py): with dr=true, n points
+    drawn uniformly from the toy set with the step's key; else n copies of the reference. Neither
+    reads the learner state or the slots (None here), which is what batched_resets needs."""
+    import jax.numpy as jnp
+
+    from expectjax.algos import make_learner
+    from expectjax.toy import PointMass
+
+    env = PointMass()
+    L = make_learner(toy_config(algo=algo, dr=dr), env)
+    key = jax.random.key(3)
+    got = np.asarray(L.sample_omega(None, None, key, 5, jnp.bool_(False)))
+    want = env.uset.sample(key, 5) if dr else np.broadcast_to(env.uset.reference, (5, 1))
+    np.testing.assert_array_equal(got, want)
+    assert got.dtype == np.float32
+    if dr:
+        assert len(np.unique(got)) == 5 and np.all((got >= env.uset.low) & (got <= env.uset.high))
+
+
 def test_batched_resets_refused_for_m2td3():
     from expectjax import config as config_lib
     from expectjax.errors import ConfigError

@@ -46,7 +46,25 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Callable
 
-__all__ = ["Learner"]
+import jax.numpy as jnp
+
+__all__ = ["Learner", "reference_or_uniform_omega"]
+
+
+def reference_or_uniform_omega(uset, dr: bool) -> Callable:
+    """The ``sample_omega`` of a learner whose omega does not depend on its state (TD3, SAC).
+
+    ``dr``: each new episode draws omega uniformly from ``uset``'s box (``uset.sample``, one
+    draw of ``n`` points from ``key``); else every episode plays at the set's reference.
+    Reads neither the learner state nor the slots, so ``batched_resets`` may batch it.
+    """
+
+    def sample_omega(ls, slots, key, n, warmup):
+        if dr:
+            return uset.sample(key, n)
+        return jnp.broadcast_to(jnp.asarray(uset.reference, jnp.float32), (n, len(uset.reference)))
+
+    return sample_omega
 
 
 @dataclasses.dataclass(frozen=True)

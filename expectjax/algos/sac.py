@@ -48,7 +48,7 @@ import optax
 from flax import struct
 
 from expectjax import losses, networks, replay
-from expectjax.algos.base import Learner
+from expectjax.algos.base import Learner, reference_or_uniform_omega
 
 __all__ = [
     "LOG_STD_MIN", "LOG_STD_MAX", "GaussianActor", "tanh_log_det_jacobian", "gaussian_log_prob",
@@ -300,10 +300,7 @@ def make(config, env) -> Learner:
     def end_episodes(ls, slots, done, ep_return, ep_length, warmup, key):
         return ls, slots
 
-    def sample_omega(ls, slots, key, n, warmup):
-        if c.dr:
-            return uset.sample(key, n)
-        return jnp.broadcast_to(jnp.asarray(uset.reference, jnp.float32), (n, len(uset.reference)))
+    sample_omega = reference_or_uniform_omega(uset, c.dr)
 
     def value(critic_params, actor_params, obs, omega, head):
         """Q_k(s, tanh(mean)) of the critics at one observation: (the first, the min). A soft Q:

@@ -21,7 +21,7 @@ from jax.flatten_util import ravel_pytree
 
 from expectjax import bandit as bandit_lib
 from expectjax import losses, networks, replay
-from expectjax.algos.base import Learner
+from expectjax.algos.base import Learner, reference_or_uniform_omega
 
 __all__ = ["LearnerState", "Slots", "make", "n_critics", "critic_kind", "n_heads"]
 
@@ -137,10 +137,7 @@ def make(config, env) -> Learner:
         slots = Slots(head=jnp.where(done, new_heads, slots.head), head_prob=jnp.where(done, new_p, slots.head_prob))
         return ls.replace(bandit=b), slots
 
-    def sample_omega(ls, slots, key, n, warmup):
-        if c.dr:
-            return uset.sample(key, n)
-        return jnp.broadcast_to(jnp.asarray(uset.reference, jnp.float32), (n, len(uset.reference)))
+    sample_omega = reference_or_uniform_omega(uset, c.dr)
 
     # ---------------------------------------------------------------- updates
     def targets(ls: LearnerState, r, next_obs, term, key):
