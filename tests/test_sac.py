@@ -254,6 +254,24 @@ def test_one_gradient_step_per_transition_after_the_warmup(toy_pair):
     assert not any(np.allclose(x, y) for x, y in zip(_leaves(_take(st.learner.actor, 0)), _leaves(_take(st.learner.actor, 1))))
 
 
+def test_batched_resets_give_sacs_training_bit_for_bit(toy_pair):
+    """batched_resets=true with SAC: expectsac's 20 toy iterations (3 runs) with an iteration's
+    resets computed in one batched call before its env steps end in toy_pair's state and metrics
+    bit for bit. (DR's batched omega draws: the same sampler as TD3's, tested with DR in
+    tests/test_update_variants.py.)"""
+    _, st0, m0 = toy_pair["expectsac"]
+    batched = Compiled(toy_config(algo="expectsac", batched_resets=True))
+    st1, m1 = batched.chunk(batched.start([0, 1, 0], [0.5, 0.5, 0.3]), 0, 20)
+    assert np.all(np.asarray(m0["episodes"]) > 20)  # episodes ended and restarted in every run
+    a, b = _leaves(st0), _leaves(st1)
+    assert len(a) == len(b) > 40
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    assert set(m0) == set(m1)
+    for k in m0:
+        np.testing.assert_array_equal(np.asarray(m0[k]), np.asarray(m1[k]), err_msg=k)
+
+
 def test_checkpoint_roundtrip_resumes_bit_exactly(tmp_path, toy_pair):
     """The whole SAC state (log-temperature and its Adam included) saves and restores exactly,
     so the continued run equals the uninterrupted one bit for bit."""
