@@ -24,7 +24,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Any, List, Optional, Sequence
 
 import numpy as np
 
@@ -47,6 +47,36 @@ class ArgError(ConfigError):
 
 
 # ----------------------------------------------------------------------------- arguments
+@dataclasses.dataclass
+class TableArgs:
+    """The keys every table script takes. A script subclasses it, redeclaring ``envs``, ``algos``
+    and ``out`` with its own defaults (and adding keys of its own, after these)."""
+
+    envs: List[str] = dataclasses.field(default_factory=list)
+    steps: Optional[int] = None  # env steps per run (default: the script's protocol budget)
+    seeds: int = paper.PAPER_SEEDS
+    alphas: List[float] = dataclasses.field(default_factory=lambda: list(paper.ALPHAS))  # the alpha sweep
+    algos: List[str] = dataclasses.field(default_factory=list)  # which of the script's methods to run
+    grid: int = 10  # evaluation points per dimension (unused by the nominal-only tables)
+    episodes: int = 30
+    episode_length: Optional[int] = None
+    seed: int = 0
+    out: str = ""
+    progress: bool = True
+    dry_run: bool = False
+
+
+def table_setup(argv: Sequence[str], schema, envs: Sequence[str], methods: dict) -> tuple[Any, list[str], list]:
+    """A table script's arguments: ``(args, run overrides, the Method of each algos= name)``,
+    with ``envs=`` checked against ``envs`` (and the toy env) and ``algos=`` against ``methods``."""
+    args, extra = parse_args(argv, schema)
+    check_envs(args.envs, list(envs) + [TOY_ENV])
+    bad = [a for a in args.algos if a not in methods]
+    if bad:
+        raise ArgError(f"unknown algos {bad}; accepted: {', '.join(methods)}")
+    return args, extra, [methods[a] for a in args.algos]
+
+
 def parse_args(argv: Sequence[str], schema) -> tuple[Any, list[str]]:
     """``key=value`` arguments over the dataclass ``schema`` (the package's one parser,
     :func:`expectjax.config.parse_dotlist`), plus ``run.KEY=VALUE`` pass-through overrides for the

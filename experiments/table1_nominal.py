@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 from pathlib import Path
-from typing import List, Optional
+from typing import List
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -34,28 +34,14 @@ METHODS = {
 
 
 @dataclasses.dataclass
-class Args:
+class Args(common.TableArgs):
     envs: List[str] = dataclasses.field(default_factory=lambda: list(ALL_ENVS))
-    steps: Optional[int] = None  # default: 3M (the paper's nominal budget)
-    seeds: int = paper.PAPER_SEEDS
-    alphas: List[float] = dataclasses.field(default_factory=lambda: list(paper.ALPHAS))
     algos: List[str] = dataclasses.field(default_factory=lambda: list(METHODS))
-    grid: int = 10  # unused (nominal evaluation only)
-    episodes: int = 30
-    episode_length: Optional[int] = None
-    seed: int = 0
     out: str = "experiments/results/table1"
-    progress: bool = True
-    dry_run: bool = False
 
 
 def run(argv) -> int:
-    args, extra = common.parse_args(argv, Args)
-    common.check_envs(args.envs, ALL_ENVS + [common.TOY_ENV])
-    bad = [a for a in args.algos if a not in METHODS]
-    if bad:
-        raise common.ArgError(f"unknown algos {bad}; accepted: {', '.join(METHODS)}")
-    methods = [METHODS[a] for a in args.algos]
+    args, extra, methods = common.table_setup(argv, Args, ALL_ENVS, METHODS)
     columns = [(m.label, m.key, "nominal") for m in METHODS.values()]
     common.run_table(
         name="table1", title="Table 1: nominal performance (TD3, TD3 one critic, ExpectRL, AutoExpectRL)",

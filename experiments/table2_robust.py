@@ -18,7 +18,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 from pathlib import Path
-from typing import List, Optional
+from typing import List
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -34,28 +34,14 @@ METHODS = {
 
 
 @dataclasses.dataclass
-class Args:
+class Args(common.TableArgs):
     envs: List[str] = dataclasses.field(default_factory=lambda: list(ALL_SETS))
-    steps: Optional[int] = None  # env steps per run (default: the protocol's, by set dimension)
-    seeds: int = paper.PAPER_SEEDS
-    alphas: List[float] = dataclasses.field(default_factory=lambda: list(paper.ALPHAS))
     algos: List[str] = dataclasses.field(default_factory=lambda: list(METHODS))
-    grid: int = 10
-    episodes: int = 30
-    episode_length: Optional[int] = None
-    seed: int = 0
     out: str = "experiments/results/table2"
-    progress: bool = True
-    dry_run: bool = False
 
 
 def run(argv) -> int:
-    args, extra = common.parse_args(argv, Args)
-    common.check_envs(args.envs, ALL_SETS + [common.TOY_ENV])
-    bad = [a for a in args.algos if a not in METHODS]
-    if bad:
-        raise common.ArgError(f"unknown algos {bad}; accepted: {', '.join(METHODS)}")
-    methods = [METHODS[a] for a in args.algos]
+    args, extra, methods = common.table_setup(argv, Args, ALL_SETS, METHODS)
     columns = [("TD3 mean", "td3", "average"), ("ExpectRL mean", "expectrl", "average"),
                ("Auto mean", "auto", "average"), ("TD3 worst", "td3", "worst"),
                ("ExpectRL worst", "expectrl", "worst"), ("Auto worst", "auto", "worst")]

@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 from pathlib import Path
-from typing import List, Optional
+from typing import List
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -35,19 +35,10 @@ METHODS = {
 
 
 @dataclasses.dataclass
-class Args:
+class Args(common.TableArgs):
     envs: List[str] = dataclasses.field(default_factory=lambda: list(ALL_SETS))
-    steps: Optional[int] = None
-    seeds: int = paper.PAPER_SEEDS
-    alphas: List[float] = dataclasses.field(default_factory=lambda: list(paper.ALPHAS))
     algos: List[str] = dataclasses.field(default_factory=lambda: list(METHODS))
-    grid: int = 10
-    episodes: int = 30
-    episode_length: Optional[int] = None
-    seed: int = 0
     out: str = "experiments/results/table3"
-    progress: bool = True
-    dry_run: bool = False
 
 
 def best_alpha_section(stats: dict) -> str:
@@ -67,12 +58,7 @@ def _a(x):
 
 
 def run(argv) -> int:
-    args, extra = common.parse_args(argv, Args)
-    common.check_envs(args.envs, ALL_SETS + [common.TOY_ENV])
-    bad = [a for a in args.algos if a not in METHODS]
-    if bad:
-        raise common.ArgError(f"unknown algos {bad}; accepted: {', '.join(METHODS)}")
-    methods = [METHODS[a] for a in args.algos]
+    args, extra, methods = common.table_setup(argv, Args, ALL_SETS, METHODS)
     columns = [("DR+ExpectRL (m)", "expectrl_dr", "average"), ("M2TD3 (m)", "m2td3", "average"),
                ("M2TD3 quoted (m)", "m2td3_quoted", "average"),
                ("DR (m)", "td3_dr", "average"), ("DR+ExpectRL (w)", "expectrl_dr", "worst"),

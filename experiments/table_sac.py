@@ -39,39 +39,26 @@ BUDGETS = {"full": (paper.NOMINAL_STEPS, paper.PAPER_SEEDS), "reduced": (500_000
 
 
 @dataclasses.dataclass
-class Args:
+class Args(common.TableArgs):
     envs: List[str] = dataclasses.field(default_factory=lambda: list(ALL_ENVS))
-    budget: str = "full"  # full: 3M steps, 10 seeds (Table 1's protocol); reduced: 500k steps, 3 seeds
-    steps: Optional[int] = None  # default: the budget's
-    seeds: int = paper.PAPER_SEEDS  # default: the budget's
-    alphas: List[float] = dataclasses.field(default_factory=lambda: list(paper.ALPHAS))
+    seeds: Optional[int] = None  # default: the budget's
     algos: List[str] = dataclasses.field(default_factory=lambda: list(METHODS))
-    grid: int = 10  # unused (nominal evaluation only)
-    episodes: int = 30
-    episode_length: Optional[int] = None
-    seed: int = 0
     out: str = "experiments/results/table_sac"
-    progress: bool = True
-    dry_run: bool = False
+    budget: str = "full"  # full: 3M steps, 10 seeds (Table 1's protocol); reduced: 500k steps, 3 seeds
 
 
 def run(argv) -> int:
-    budget = [a.split("=", 1)[1] for a in argv if a.startswith("budget=")]
-    budget = budget[-1] if budget else "full"
-    if budget not in BUDGETS:
-        raise common.ArgError(f"budget={budget!r} is not known; accepted: {', '.join(BUDGETS)}")
-    steps, seeds = BUDGETS[budget]
-    if budget != "full":  # the budget's values first: steps= and seeds= given later override them
-        argv = [f"steps={steps}", f"seeds={seeds}", *argv]
-    args, extra = common.parse_args(argv, Args)
-    steps = steps if args.steps is None else args.steps  # args.steps set: the table says the budget is reduced
-    common.check_envs(args.envs, ALL_ENVS + [common.TOY_ENV])
-    bad = [a for a in args.algos if a not in METHODS]
-    if bad:
-        raise common.ArgError(f"unknown algos {bad}; accepted: {', '.join(METHODS)}")
+    args, extra, methods = common.table_setup(argv, Args, ALL_ENVS, METHODS)
+    if args.budget not in BUDGETS:
+        raise common.ArgError(f"budget={args.budget!r} is not known; accepted: {', '.join(BUDGETS)}")
+    steps, seeds = BUDGETS[args.budget]
+    if args.seeds is None:
+        args.seeds = seeds
+    if args.steps is None and args.budget != "full":  # set: the table says the budget is reduced
+        args.steps = steps
+    steps = steps if args.steps is None else args.steps
     if not any(e.startswith("preset=") for e in extra):
         extra = ["preset=sac", *extra]
-    methods = [METHODS[a] for a in args.algos]
     columns = [(m.label, m.key, "nominal") for m in METHODS.values()]
     common.run_table(
         name="table_sac", title="SAC family, nominal performance (SAC, SAC one critic, ExpectSAC)",
