@@ -146,9 +146,12 @@ def deviation(name, settings, *, steps, seeds, warmup, pgs_reference=False):
     return rows
 
 
-def _timing_programs(name, it, ls, n, scan_steps):
-    env = envs.make(name, solver_iterations=it, ls_iterations=ls)
-    lo, hi = (np.asarray(x, np.float32) for x in env.sys.mj_model.actuator_ctrlrange.T)
+def rollout_programs(env, n, scan_steps):
+    """``(reset, rollout, keys, omegas)`` of the timing: ``reset`` = jit(vmap(env.reset)) of ``n``
+    slots at the set's reference omega (``reset(keys, omegas)``), ``rollout(states, key) ->
+    (states, sum of rewards)`` = the jitted ``lax.scan`` of ``scan_steps`` batched steps of
+    ``vmap(env.step)`` at uniform random actions over the control range."""
+    lo, hi = (np.asarray(x, np.float32) for x in np.asarray(env.sys.actuator_ctrlrange).T)
     keys = jax.random.split(jax.random.PRNGKey(0), n)
     omegas = jnp.broadcast_to(jnp.asarray(env.uset.reference), (n, env.uset.dim))
     reset = jax.jit(jax.vmap(env.reset))
@@ -165,10 +168,33 @@ def _timing_programs(name, it, ls, n, scan_steps):
     return reset, rollout, keys, omegas
 
 
+def time_rollouts(env, n, scan_steps, repeats) -> dict:
+    """Times :func:`rollout_programs`'s rollout on ``env``: one call to compile and warm (reset
+    included), then ``repeats`` timed calls, each after ``block_until_ready``, continuing from the
+    last states. Returns ``compile_and_first_s``, ``mean_s`` and ``best_s`` (seconds per scan of
+    ``scan_steps`` batched steps, mean and min over the repeats), ``finite`` (the last reward sum)."""
+    reset, rollout, keys, omegas = rollout_programs(env, n, scan_steps)
+    t0 = time.perf_counter()
+    states = jax.block_until_ready(reset(keys, omegas))
+    out = jax.block_until_ready(rollout(states, jax.random.PRNGKey(1)))  # compile + warm
+    compile_s = time.perf_counter() - t0
+    seconds = []
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(rollout(out[0], jax.random.PRNGKey(2 + r)))
+        seconds.append(time.perf_counter() - t0)
+    return dict(compile_and_first_s=compile_s, mean_s=sum(seconds) / len(seconds), best_s=min(seconds),
+                finite=bool(np.isfinite(float(out[1]))))
+
+
+def _solver_env(name, it, ls):
+    return envs.make(name, solver_iterations=it, ls_iterations=ls)
+
+
 def compile_timing(name, it, ls, n, scan_steps):
     """Ahead-of-time compile of one timing configuration (into the persistent cache)."""
     t0 = time.perf_counter()
-    reset, rollout, keys, omegas = _timing_programs(name, it, ls, n, scan_steps)
+    reset, rollout, keys, omegas = rollout_programs(_solver_env(name, it, ls), n, scan_steps)
     reset.lower(keys, omegas).compile()
     rollout.lower(jax.eval_shape(reset, keys, omegas), jax.random.PRNGKey(1)).compile()
     return dict(kind="compile", env=name, iterations=it, ls_iterations=ls, num_envs=n,
@@ -178,21 +204,14 @@ def compile_timing(name, it, ls, n, scan_steps):
 def timing(name, it, ls, *, num_envs, scan_steps, repeats):
     rows = []
     for n in num_envs:
-        reset, rollout, keys, omegas = _timing_programs(name, it, ls, n, scan_steps)
-        t0 = time.perf_counter()
-        states = jax.block_until_ready(reset(keys, omegas))
-        out = jax.block_until_ready(rollout(states, jax.random.PRNGKey(1)))  # compile + warm
-        compile_s = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        for r in range(repeats):
-            out = jax.block_until_ready(rollout(out[0], jax.random.PRNGKey(2 + r)))
-        sec = (time.perf_counter() - t0) / repeats
+        t = time_rollouts(_solver_env(name, it, ls), n, scan_steps, repeats)
+        sec, compile_s = t["mean_s"], t["compile_and_first_s"]
         rows.append(dict(env=name, iterations=it, ls_iterations=ls, num_envs=n,
                          scan_steps=scan_steps, seconds_per_scan=sec,
                          env_steps_per_second=n * scan_steps / sec,
                          ms_per_env_step=1e3 * sec / scan_steps,
                          compile_and_first_seconds=compile_s,
-                         finite=bool(np.isfinite(float(out[1])))))
+                         finite=t["finite"]))
         print(f"  {name:16s} it={it:3d} ls={ls:3d} N={n:5d}: {sec * 1e3:9.1f} ms / "
               f"{scan_steps} steps = {n * scan_steps / sec:11.0f} env-steps/s "
               f"(compile+first {compile_s:.0f}s)", flush=True)

@@ -269,3 +269,29 @@ def test_gpu_suite_needs_out_and_a_known_phase(tmp_path):
     r = suite("bench", OUT=str(tmp_path / "o"))
     scripts = [x.split()[0].rsplit("/", 1)[-1] for x in r.stdout.splitlines() if ".py" in x]
     assert r.returncode == 0 and scripts == ["bench.py", "bench.py", "rejax_compare.py", "bench.py"]
+
+
+# ------------------------------------------------------------------- the env-step timing loop
+def test_env_step_timing_loop_on_the_toy():
+    """The one timing loop of env_solver_probe.py and ant_contact_cost.py: the rollout is
+    scan_steps batched env steps at uniform random actions (its reward sum equals stepping by
+    hand with the same keys), and the timing reports a compile time, mean and best of the repeats."""
+    import jax
+    import jax.numpy as jnp
+
+    from expectjax.toy import PointMass
+    from experiments.env_solver_probe import rollout_programs, time_rollouts
+
+    env = PointMass()
+    reset, rollout, keys, omegas = rollout_programs(env, 3, 4)
+    states = reset(keys, omegas)
+    _, total = rollout(states, jax.random.PRNGKey(1))
+    s, want = states, 0.0
+    for k in jax.random.split(jax.random.PRNGKey(1), 4):
+        s = jax.vmap(env.step)(s, jax.random.uniform(k, (3, 1), minval=-1.0, maxval=1.0))
+        want += float(jnp.sum(s.reward))
+    np.testing.assert_allclose(float(total), want, rtol=1e-5)
+    t = time_rollouts(env, 3, 4, repeats=2)
+    assert set(t) == {"compile_and_first_s", "mean_s", "best_s", "finite"} and t["finite"]
+    assert 0 < t["best_s"] <= t["mean_s"]
+
