@@ -13,6 +13,16 @@ MJX), so one short GPU job can time many variants; training's ``ms / iteration``
 the collection's share. The memory-traffic floor printed beside each row counts, per run and
 gradient step, the parameter, gradient, Adam-moment and target bytes that must move
 (read + write) -- a lower bound that ignores activations and launch latency.
+
+The floor's bytes are those of the tensors as the learner state holds them, read from the
+state (:func:`floor_bytes_per_grad_step`): the parameters' and target networks' dtype, which
+the gradients (jax's cotangents take their primal's dtype) and Adam's moments (optax's default
+``mu_dtype``: the parameters') share -- checked, not assumed. ``compute_dtype=bfloat16`` does
+not change it: the parameters stay float32 master weights (flax ``param_dtype``), so do their
+gradients, Adam's moments and the targets; only the matmuls' operands (the weights cast to
+bfloat16 at each use, the activations) and their results are bfloat16, and those casts, like
+the activations, are outside the floor (a matmul can read the float32 weights and convert them
+as it loads). Each row records both dtypes (``param_dtype``, ``compute_dtype``).
 """
 
 from __future__ import annotations
@@ -26,6 +36,33 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments.bench import _parse_variant, _peak_bytes  # noqa: E402  (neither imports jax at import)
+
+
+def floor_bytes_per_grad_step(learner, runs: int, policy_delay: int) -> tuple[int, str]:
+    """``(bytes, dtype)``: the memory-traffic floor per run and gradient step of a TD3-family
+    learner state ``learner`` (arrays or ``jax.ShapeDtypeStruct``s, leading axis ``runs``) and
+    the dtype its parameters are held in. Every critic step: Adam reads and writes the critic's
+    parameters, gradients and two moments (8 passes) and the targets read both target networks
+    once; every ``policy_delay``-th step adds the actor's 8 passes and the Polyak update of both
+    targets (read online, read target, write target). Activations and the replay gather are left
+    out: a floor, not a model."""
+    import jax
+    import jax.numpy as jnp
+
+    def leaves(tree):
+        return [x for x in jax.tree_util.tree_leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
+
+    params = leaves((learner.critic, learner.actor, learner.critic_targ, learner.actor_targ))
+    dtypes = {str(x.dtype) for x in params + leaves((learner.critic_opt, learner.actor_opt))}
+    if len(dtypes) != 1:  # the passes below count every tensor at one itemsize
+        raise ValueError(f"parameters, targets and Adam moments in more than one dtype: {sorted(dtypes)}")
+
+    def nbytes(tree):
+        return sum(x.size * x.dtype.itemsize for x in leaves(tree)) // runs
+
+    b_critic, b_actor = nbytes(learner.critic), nbytes(learner.actor)
+    total = 8 * b_critic + (b_critic + b_actor) + (8 * b_actor + 3 * (b_actor + b_critic)) / policy_delay
+    return int(total), dtypes.pop()
 
 
 def probe(env_name: str, runs: int, hidden, extra: dict, repeats: int) -> dict:
@@ -74,19 +111,15 @@ def probe(env_name: str, runs: int, hidden, extra: dict, repeats: int) -> dict:
         jax.block_until_ready(loss)
         times.append(time.perf_counter() - t0)
     dt = sorted(times)[len(times) // 2]  # median call
-    # float32 bytes per gradient step and run. Every critic step: Adam reads and writes the
-    # critic's parameters, gradients and two moments (8 passes) and the targets read both target
-    # networks once; every policy_delay-th step adds the actor's 8 passes and the Polyak update
-    # of both targets (read online, read target, write target). Activations and the replay
-    # gather are left out: a floor, not a model.
     n_critic, n_actor = (sum(x.size for x in jax.tree_util.tree_leaves(t)) // runs for t in (state.learner.critic, state.learner.actor))
-    bytes_step = 4 * (8 * n_critic + (n_critic + n_actor) + (8 * n_actor + 3 * (n_actor + n_critic)) / c.policy_delay)
+    bytes_step, param_dtype = floor_bytes_per_grad_step(state.learner, runs, c.policy_delay)
     return {
         "env": env_name, "runs": runs, "hidden": list(hidden), "batch_size": c.batch_size,
         "gradient_steps_per_call": c.gradient_steps, "init_s": round(init_s, 2), "compile_s": round(compile_s, 2),
         "ms_per_call": 1000 * dt, "ms_per_grad_step": 1000 * dt / c.gradient_steps,
         "grad_steps_per_s_total": runs * c.gradient_steps / dt, "times_s": [round(t, 5) for t in times],
-        "params_per_run": int(n_critic + n_actor), "floor_bytes_per_grad_step_per_run": int(bytes_step),
+        "params_per_run": int(n_critic + n_actor), "floor_bytes_per_grad_step_per_run": bytes_step,
+        "param_dtype": param_dtype, "compute_dtype": c.compute_dtype,
         "finite": bool(jnp.isfinite(loss).all()), "peak_bytes_so_far": _peak_bytes(),
         **{f"cfg_{k}": v for k, v in extra.items()},
     }

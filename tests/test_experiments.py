@@ -295,3 +295,28 @@ def test_env_step_timing_loop_on_the_toy():
     assert set(t) == {"compile_and_first_s", "mean_s", "best_s", "finite"} and t["finite"]
     assert 0 < t["best_s"] <= t["mean_s"]
 
+
+# ------------------------------------------------------------- update_probe's memory floor
+def test_update_probe_floor_counts_float32_master_weights_under_bfloat16_compute():
+    """update_probe's floor reads its bytes from the learner state: with compute_dtype=bfloat16
+    the parameters, targets and Adam moments stay float32, so the floor is float32's (4 bytes x
+    the passes over n_critic and n_actor parameters per run). No compile: shapes only."""
+    import jax
+    import jax.numpy as jnp
+
+    from conftest import toy_config
+    from expectjax.toy import PointMass
+    from expectjax.train import make_train
+    from experiments.update_probe import floor_bytes_per_grad_step
+
+    got = {}
+    for dtype in ("float32", "bfloat16"):
+        c = toy_config(algo="expectrl", compute_dtype=dtype)
+        tr = make_train(c, PointMass())
+        keys = jnp.stack([jax.random.key(s) for s in range(2)])
+        st = jax.eval_shape(jax.vmap(tr.init), keys, jnp.full((2,), 0.3, jnp.float32))
+        got[dtype] = floor_bytes_per_grad_step(st.learner, 2, c.policy_delay)
+    n_c, n_a = (sum(x.size for x in jax.tree_util.tree_leaves(t)) // 2 for t in (st.learner.critic, st.learner.actor))
+    want = int(4 * (8 * n_c + (n_c + n_a) + (8 * n_a + 3 * (n_a + n_c)) / c.policy_delay))
+    assert got["float32"] == got["bfloat16"] == (want, "float32")
+
