@@ -248,10 +248,7 @@ def main(argv=None):
     p.add_argument("--raw", default=None, help="also save every run's arrays to this .npz (one env only)")
     a = p.parse_args(argv)
     if a.merge:
-        parts = []
-        for path in a.merge:
-            with open(path) as f:
-                parts.append(json.load(f))
+        parts = [_read_part(p, path) for path in a.merge]
         result = {**{k: v for k, v in parts[0].items() if k not in ("steps", "seeds", "xml_ls")},
                   "rows": [r for q in parts for r in q["rows"]],
                   "timing": {k: v for q in parts for k, v in q["timing"].items()},
@@ -309,6 +306,26 @@ def main(argv=None):
                   steps=a.steps, seeds=a.seeds, xml_ls=a.xml_ls, timing=timing, checks=checks, rows=rows)
     _write(result, a.out)
     print(table(result))
+
+
+def _read_part(parser, path):
+    """One per-env result file of ``--merge``; a missing, unreadable or foreign file exits 2 in one line."""
+    try:
+        with open(path) as f:
+            part = json.load(f)
+    except FileNotFoundError:
+        _fail(parser, f"--merge: no such file: {path}")
+    except (OSError, ValueError) as e:
+        _fail(parser, f"--merge: cannot read {path}: {e}")
+    missing = [k for k in ("rows", "timing", "checks", "steps", "seeds", "xml_ls") if not isinstance(part, dict) or k not in part]
+    if missing:
+        _fail(parser, f"--merge: {path} is not a result of this script (no {', '.join(missing)})")
+    return part
+
+
+def _fail(parser, msg):
+    print(f"{parser.prog}: error: {msg}", file=sys.stderr)
+    sys.exit(2)
 
 
 def _write(result, out):

@@ -320,3 +320,21 @@ def test_update_probe_floor_counts_float32_master_weights_under_bfloat16_compute
     want = int(4 * (8 * n_c + (n_c + n_a) + (8 * n_a + 3 * (n_a + n_c)) / c.policy_delay))
     assert got["float32"] == got["bfloat16"] == (want, "float32")
 
+
+# ------------------------------------------------------------ solver_corners_mjx --merge
+def test_solver_corners_merge_refuses_a_missing_or_foreign_file_in_one_line(tmp_path, capsys):
+    from experiments import solver_corners_mjx as sc
+
+    part = Path(__file__).resolve().parents[1] / "experiments" / "results" / "solver_corners_mjx" / "walker2d_xml_ls.json"
+    out = tmp_path / "merged.json"
+    (tmp_path / "foreign.json").write_text('{"rows": []}')
+    for bad, needle in ((tmp_path / "nowhere.json", f"no such file: {tmp_path / 'nowhere.json'}"),
+                        (tmp_path / "foreign.json", "is not a result of this script (no timing, checks, steps")):
+        with pytest.raises(SystemExit) as e:
+            sc.main(["--merge", str(part), str(bad), "--out", str(out)])
+        err = capsys.readouterr().err.strip()
+        assert e.value.code == 2 and needle in err and len(err.splitlines()) == 1, err
+        assert not out.exists()  # nothing written
+    sc.main(["--merge", str(part), "--out", str(out)])  # a per-env result merges
+    merged = json.loads(out.read_text())
+    assert merged["rows"] == json.loads(part.read_text())["rows"] and merged["runs"][0]["envs"] == ["walker2d"]
