@@ -488,7 +488,7 @@ class Session:
         return {
             "runs": len(specs),
             "steps_per_run": self.it * c.train_freq,
-            "steps_this_session": done_steps,
+            "steps_per_run_this_invocation": done_steps,  # a resume counts its own steps only (wall_s, steps/s too)
             "wall_s": round(wall, 2),
             "first_chunk_s (compile + 1 chunk)": round((t_compiled or time.time()) - t0, 2),
             "env_steps_per_s_total": round(done_steps * len(specs) / max(wall, 1e-9), 1),

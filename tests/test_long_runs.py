@@ -39,6 +39,9 @@ def test_kill_and_resume_gives_the_same_parameters(tmp_path, uninterrupted):
     assert r.returncode == 0, r.stderr[-2000:]
     assert "from step 1500" in r.stderr
     assert param_bytes(out) == param_bytes(uninterrupted)  # bit-identical final parameters of all 4 runs
+    for folder, here in ((uninterrupted, 3000), (out, 1500)):  # the resume trained the last 1,500 steps per run
+        summary = json.loads((folder / "summary.json").read_text())
+        assert (summary["steps_per_run"], summary["steps_per_run_this_invocation"]) == (3000, here)
     steps = [json.loads(l)["step"] for l in (out / "metrics.jsonl").read_text().splitlines()]
     assert steps == [json.loads(l)["step"] for l in (uninterrupted / "metrics.jsonl").read_text().splitlines()]
 
