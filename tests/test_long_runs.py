@@ -42,6 +42,11 @@ def test_kill_and_resume_gives_the_same_parameters(tmp_path, uninterrupted):
     for folder, here in ((uninterrupted, 3000), (out, 1500)):  # the resume trained the last 1,500 steps per run
         summary = json.loads((folder / "summary.json").read_text())
         assert (summary["steps_per_run"], summary["steps_per_run_this_invocation"]) == (3000, here)
+    # the resumed state has the fresh state's signature: its programs load from the session's
+    # compilation cache (conftest.py), where the killed run put them, instead of compiling again
+    cache = json.loads((out / "summary.json").read_text())["compile_cache"]
+    if cache["folder"] is not None:  # EXPECTJAX_COMPILE_CACHE=off runs the suite without one
+        assert cache["programs_stored"] == 0 and cache["programs_loaded"] >= 2, cache
     steps = [json.loads(l)["step"] for l in (out / "metrics.jsonl").read_text().splitlines()]
     assert steps == [json.loads(l)["step"] for l in (uninterrupted / "metrics.jsonl").read_text().splitlines()]
 
