@@ -445,7 +445,10 @@ def test_cli_hopper1_m2td3_smoke_trains_and_evaluate_reports_worst_and_average(t
 def test_cli_2d_and_3d_sets_train_and_evaluate_reports_worst_and_average(tmp_path, env, algo):
     """A set of each further dimension (the toy's 2-D and 3-D sets; hopper1 above is the MJX
     1-D one), and soft_m2td3: the CLI trains and writes its folder, omega-hat has the set's
-    dimension and stays in the box, evaluate reports worst and average over the product grid."""
+    dimension and stays in the box, and the evaluation reports worst and average over the
+    product grid. It runs in the training process (eval=true), which writes the eval.json that
+    ``python -m expectjax.evaluate`` writes (the test above checks that on the 1-D set), in one
+    process instead of two."""
     import json
 
     from cli_helpers import cli
@@ -455,16 +458,15 @@ def test_cli_2d_and_3d_sets_train_and_evaluate_reports_worst_and_average(tmp_pat
     out = tmp_path / env
     r = cli([f"env={env}", f"algo={algo}", "steps=1000", "learning_starts=500", "hidden=16,16", "num_envs=4",
              "chunk_steps=500", "buffer_size=5000", "batch_size=32", "progress=false", "tensorboard=false",
-             "seeds=2", f"out={out}"])
+             "seeds=2", "eval=true", "eval_grid=2", "eval_episodes=2", f"out={out}"])
     assert r.returncode == 0, r.stderr[-3000:]
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     last = [x for x in rows if x["step"] == 1000]
     assert len(last) == 2 and np.isfinite(last[0]["critic_loss"])
     hats = np.asarray(last[0]["omega_hat"])
     assert hats.shape == (N, u.dim) and np.all(hats >= u.low - 1e-6) and np.all(hats <= u.high + 1e-6)
-    r = cli([f"run={out}", "grid=2", "episodes=2", "progress=false"], module="expectjax.evaluate")
-    assert r.returncode == 0, r.stderr[-3000:]
     ev = json.loads((out / "eval.json").read_text())
+    assert ev["eval"]["grid"] == 2 and ev["eval"]["episodes"] == 2
     assert ev["set"]["names"] == list(u.names)
     for run in ev["runs"]:
         assert len(run["per_point_mean"]) == 2 ** u.dim
