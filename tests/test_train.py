@@ -21,12 +21,17 @@ def take(tree, i):
     return jax.tree_util.tree_map(lambda x: x[i], tree)
 
 
+TRACES_OF_TRAINED = []  # how many times the fixture's two chunk calls traced the chunk
+
+
 @pytest.fixture(scope="module")
 def trained(toy_expectrl):
     """Two runs with the same seed (0, 0) and one with another (1), 20 iterations (learning on)."""
+    before = toy_expectrl.traces  # the session fixture may have traced other shapes already
     st = toy_expectrl.start([0, 0, 1], [0.3, 0.3, 0.3])
     st, _ = toy_expectrl.chunk(st, 0, 12)
     st, m = toy_expectrl.chunk(st, 12, 8)
+    TRACES_OF_TRAINED.append(toy_expectrl.traces - before)
     return st, m
 
 
@@ -53,7 +58,8 @@ def test_chunk_compiles_once(toy_expectrl, trained):
     before = toy_expectrl.traces
     for it0, n in [(20, 1), (21, 3), (24, 2)]:  # other starts and lengths: same program
         st, _ = toy_expectrl.chunk(st, it0, n)
-    assert toy_expectrl.traces == before <= 1
+    assert toy_expectrl.traces == before  # other starts and lengths: no new trace
+    assert TRACES_OF_TRAINED[0] <= 1  # 12 then 8 iterations: one program (0: already traced)
 
 
 def test_schedule_counts(trained):
