@@ -350,6 +350,7 @@ class Session:
         self._chunk = sharding.sharded_chunk(self.trainer, self.mesh)
         self.state = sharding.sharded_init(self.trainer, self.mesh)(
             np.asarray(jax.random.key_data(keys))[self.pad], np.asarray(alphas)[self.pad])
+        self._shardings = jax.tree_util.tree_map(lambda x: x.sharding, self.state)  # what restore() gives back
         # --- end sharding
         self.it = 0
         self.ckpt = None
@@ -406,7 +407,7 @@ class Session:
         # leaves replicated (P()) where the restore target says split over runs; the same
         # layout, but another signature for the chunk program, which would then compile again
         # instead of loading the one the interrupted session put in the compilation cache
-        state = jax.tree_util.tree_map(_with_sharding, state, self.state)  # self.state: the fresh one
+        state = jax.tree_util.tree_map(_with_sharding, state, self._shardings)
         self.state, self.it = state, int(meta["it"])
         if self.is_main:
             _truncate_jsonl(self.folder.metrics, step)
@@ -579,12 +580,11 @@ class Session:
             self.ckpt.close()
 
 
-def _with_sharding(x, fresh):
-    """``x`` carrying ``fresh``'s sharding where that places the array's shards as ``x``'s own
-    does (Session.restore); otherwise ``x`` as it is."""
+def _with_sharding(x, sharding):
+    """``x`` carrying ``sharding`` where it places the array's shards as ``x``'s own does
+    (Session.restore); otherwise ``x`` as it is."""
     import jax
 
-    sharding = fresh.sharding
     if x.sharding == sharding or not x.sharding.is_equivalent_to(sharding, x.ndim):
         return x
     return jax.device_put(x, sharding)
