@@ -23,6 +23,8 @@ TINY = ["env=pointmass", "steps=2000", "learning_starts=500", "hidden=16,16", "n
         (["hopper"], "malformed override"),
         (["algo=td3", "alpha=0.3"], "expectrl only"),
         (["algo=auto", "env=hopper3", "dr=true"], "Section 4.4"),
+        (["algo=auto", "bandit=exp3"], "accepted: paper, top"),
+        (["algo=expectrl", "bandit=top"], "algo=auto only"),
         (["env=hopper", "dr=true"], "robust set"),
         (["preset=huge"], "accepted: paper, smoke"),
         (["train_freq=100", "num_envs=3"], "multiple of num_envs"),

@@ -65,22 +65,27 @@ def test_dr_training_runs_vmapped_over_seeds_and_alphas(dr16):
     assert not np.array_equal(om[0], om[1])
 
 
-@pytest.fixture(scope="module")
-def auto1():
-    return Compiled(toy_config(algo="auto", num_envs=1))
+@pytest.fixture(scope="module", params=["paper", "top"])
+def auto1(request):
+    return request.param, Compiled(toy_config(algo="auto", num_envs=1, bandit=request.param))
 
 
-def test_bandit_in_the_loop_is_the_papers_rule(auto1):
+def test_bandit_in_the_loop_is_its_rule(auto1):
     """num_envs = 1: replaying the recorded (arm, p(arm), return) of each finished episode through
-    w(d_m) += eta (R_m - R_{m-1}) / p_m(d_m) gives the carried bandit state exactly; the next
-    episode's arm is drawn from the updated weights."""
+    the bandit's rule (the paper's w(d_m) += eta (R_m - R_{m-1}) / p_m(d_m), or bandit=top's
+    standardised step) gives the carried bandit state exactly; the next episode's arm is drawn
+    from the updated weights."""
+    rule, auto1 = auto1
     ts, r = rollout(auto1, 2, 400, False)
     ends = np.nonzero(r["done"][:, 0])[0]
     assert len(ends) >= 5
-    b = bandit.init(4)
+    b = bandit.init(4, rule)
     for t in ends:
         b = bandit.update(b, int(r["head"][t, 0]), float(r["head_prob"][t, 0]), float(r["ret_sum"][t]), 0.2)
-    np.testing.assert_allclose(ts.learner.bandit.w, b.w, rtol=1e-5)
+    np.testing.assert_allclose(ts.learner.bandit.w, b.w, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(b.w, 0.0), "the bandit never moved"
+    if rule == "top":
+        assert int(ts.learner.bandit.n_feedback) == min(len(ends) - 1, bandit.TOP_WINDOW)
     # the probability of the arm drawn after an episode is the softmax of the weights then
     for t in ends[:-1]:
         p = np.asarray(jax.nn.softmax(r["bandit_w"][t]))

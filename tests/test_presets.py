@@ -16,7 +16,7 @@ PAPER = dict(
     actor_lr=3e-4, critic_lr=3e-3, batch_size=100, buffer_size=300_000, gamma=0.99, tau=0.005,
     learning_starts=70_000, train_freq=100, gradient_steps=100, hidden=[400, 300],
     policy_delay=2, target_noise=0.2, target_noise_clip=0.5, expl_noise=0.1, init="torch",
-    arms=[0.2, 0.3, 0.4, 0.5], eta=0.2, num_envs=1, eval_grid=10, eval_episodes=30,
+    arms=[0.2, 0.3, 0.4, 0.5], eta=0.2, bandit="paper", num_envs=1, eval_grid=10, eval_episodes=30,
 )
 
 

@@ -38,6 +38,7 @@ class TD3Keys:
     # --- AutoExpectRL --------------------------------------------------------------------
     arms: List[float] = dataclasses.field(default_factory=lambda: [0.2, 0.3, 0.4, 0.5])  # alpha of each head
     eta: float = 0.2  # bandit step size
+    bandit: str = "paper"  # the bandit's rule: paper (the paper's) | top (TOP's standardised feedback; opt-in, not the paper's)
 
 
 def _check_delay_cycles(c) -> None:
@@ -65,6 +66,12 @@ def _validate_td3(c) -> None:
     for a in list(c.arms):
         if not isinstance(a, (int, float)) or not 0.0 < float(a) < 1.0:
             raise ConfigError(f"alpha/arms values must lie in the open interval (0, 1); got {a!r}")
+    from expectjax import bandit as bandit_lib
+
+    if c.bandit not in bandit_lib.RULES:
+        raise ConfigError(f"bandit={c.bandit!r} is not known; accepted: {', '.join(bandit_lib.RULES)}")
+    if c.bandit != "paper" and c.algo != "auto":
+        raise ConfigError(f"bandit= applies to algo=auto only (its arm selection); got algo={c.algo} bandit={c.bandit}")
     if c.algo == "auto" and c.dr:
         raise ConfigError(
             "algo=auto with dr=true is refused: AutoExpectRL's bandit compares returns of consecutive "

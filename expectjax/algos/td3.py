@@ -114,7 +114,7 @@ def make(config, env) -> Learner:
             critic_targ=critic_params,
             actor_opt=actor_tx.init(actor_params),
             critic_opt=critic_tx.init(critic_params),
-            bandit=bandit_lib.init(H),
+            bandit=bandit_lib.init(H, c.bandit),
             alphas=alphas,
             n_updates=jnp.zeros((), jnp.int32),
             n_actor_updates=jnp.zeros((), jnp.int32),
