@@ -23,9 +23,11 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from expectjax.algos import BANDIT_RULES
+
 __all__ = ["RULES", "TOP_WINDOW", "TOP_DECAY", "Bandit", "init", "probs", "draw", "update", "update_many", "best_arm"]
 
-RULES = ("paper", "top")
+RULES = BANDIT_RULES  # the rules init() accepts
 TOP_WINDOW = 5  # feedbacks the "top" rule standardises over
 TOP_DECAY = 0.9  # the "top" rule's decay of the played arm's weight
 _TOP_EPS = 1e-4

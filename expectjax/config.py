@@ -291,8 +291,25 @@ def validate(c: Config) -> None:
                           f"got algo={c.algo}")
     if c.flat_update and c.algo not in algos_lib.TD3_FAMILY.names:
         raise ConfigError(f"flat_update=true applies to the TD3 family ({', '.join(algos_lib.TD3_FAMILY.names)}); got algo={c.algo}")
+    _refuse_other_families_keys(c)
     algos_lib.get(c.algo).validate(c)  # the algorithm's own keys (expectjax/algos)
     _validate_devices(c)
+
+
+
+def _refuse_other_families_keys(c: Config) -> None:
+    """A key only another algorithm family reads, set away from its default, would be ignored
+    without a word (``algo=sac eta=0.5``): refused, naming the family that reads it."""
+    own = algos_lib.get(c.algo)
+    own_keys = {f.name for f in dataclasses.fields(own.keys)} if own.keys is not None else set()
+    for entry in algos_lib.REGISTRY:
+        if entry is own or entry.keys is None:
+            continue
+        for f in dataclasses.fields(entry.keys):
+            default = f.default_factory() if f.default is dataclasses.MISSING else f.default
+            if f.name not in own_keys and getattr(c, f.name) != default:
+                raise ConfigError(f"{f.name} applies to algo={'|'.join(entry.names)} only; got algo={c.algo} "
+                                  f"{f.name}={_dump(getattr(c, f.name))}")
 
 
 # --- devices and processes (docs/sharding.md) ---------------------------------------------------

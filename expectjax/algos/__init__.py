@@ -33,6 +33,9 @@ class Entry:
 
 
 # ------------------------------------------------------------------------------- TD3 family
+BANDIT_RULES = ("paper", "top")  # AutoExpectRL's bandit= (expectjax/bandit.py)
+
+
 @dataclasses.dataclass
 class TD3Keys:
     # --- AutoExpectRL --------------------------------------------------------------------
@@ -66,10 +69,8 @@ def _validate_td3(c) -> None:
     for a in list(c.arms):
         if not isinstance(a, (int, float)) or not 0.0 < float(a) < 1.0:
             raise ConfigError(f"alpha/arms values must lie in the open interval (0, 1); got {a!r}")
-    from expectjax import bandit as bandit_lib
-
-    if c.bandit not in bandit_lib.RULES:
-        raise ConfigError(f"bandit={c.bandit!r} is not known; accepted: {', '.join(bandit_lib.RULES)}")
+    if c.bandit not in BANDIT_RULES:
+        raise ConfigError(f"bandit={c.bandit!r} is not known; accepted: {', '.join(BANDIT_RULES)}")
     if c.bandit != "paper" and c.algo != "auto":
         raise ConfigError(f"bandit= applies to algo=auto only (its arm selection); got algo={c.algo} bandit={c.bandit}")
     if c.algo == "auto" and c.dr:
