@@ -16,8 +16,10 @@ the set's grid for Table 2) and the value-estimation-bias diagnostic (eval.json'
   cell's cell.json (settings, per-run scores, the diagnostic), eval.json, evals.jsonl (the
   ``eval_every`` evaluations), curve.csv (training curve per chunk), config.json, runs.json
   and summary.json; the cell folder appears at once (written aside, then renamed) when the
-  cell finishes. ``<table>.md`` / ``<table>.json`` and ``figures/`` are rewritten from every
-  finished cell at the end of each invocation.
+  cell finishes. ``<table>.md`` / ``<table>.json`` and ``figures/`` (per env: return vs alpha,
+  training curves, the critic's estimate against the return that followed, and an
+  AutoExpectRL cell's arm probabilities) are rewritten from every finished cell at the end of
+  each invocation.
 * ``work=`` (default ``runs/reproduction/<out's name>``, ignored by git): the training folders
   with their checkpoints and parameters.
 
@@ -764,6 +766,18 @@ def make_figures(args: Args, env: str, env_cells: dict, loaded: dict, stats: dic
         p = fig_dir / f"{env}_value_bias.png"
         plots.value_estimates(qg, title=f"{env}: critic estimate vs discounted return ({args.budget})", path=p)
         figs.append(p)
+    # AutoExpectRL: its bandit's arm probabilities over training, one panel per seed
+    for cid, c in env_cells.items():
+        cfg = _read_json(Path(args.out) / "cells" / cid / "config.json")
+        rows = [r for r in _curve_rows(Path(args.out) / "cells" / cid / "curve.csv") if r["arm_probs"]]
+        if c.method != "auto" or loaded[cid] is None or cfg is None or not rows:
+            continue
+        p = fig_dir / f"{env}_auto_arm_probs.png"
+        rule = cfg.get("bandit", "paper")
+        plots.arm_probabilities(rows, loaded[cid]["runs"], cfg["arms"], learning_starts=cfg["learning_starts"],
+                                title=f"{env}: AutoExpectRL's arm probabilities (eta={cfg['eta']:g}, bandit={rule}; {args.budget})",
+                                path=p)
+        figs.append(p)
     return figs
 
 
@@ -776,7 +790,8 @@ def _curve_rows(path: Path) -> list[dict]:
     with open(path) as f:
         for r in csv.DictReader(f):
             rows.append({"step": int(r["step"]), "alpha": float(r["alpha"]) if r["alpha"] else None,
-                         "return": float(r["return"]) if r["return"] else None, "run": int(r["run"])})
+                         "return": float(r["return"]) if r["return"] else None, "run": int(r["run"]),
+                         "arm_probs": [float(x) for x in r["arm_probs"].split()] if r.get("arm_probs") else None})
     return rows
 
 

@@ -125,3 +125,31 @@ def test_orderings_by_hand():
     w = reproduce.orderings("2", {"td3": {"worst": s(0.4, 0.02)}, "expectrl": {"worst": s(0.44, 0.01)}},
                             {"td3": {"worst": (0.4, 0.02)}, "expectrl": {"worst": (0.44, 0.01)}}, {"td3", "expectrl"})
     assert w["ExpectRL worst > TD3 worst"]["holds"] and w["ExpectRL worst > TD3 worst"]["paper"] == "yes"
+
+
+def test_auto_cell_gets_its_arm_probabilities_figure(tmp_path, monkeypatch):
+    """An AutoExpectRL cell's curve.csv (arm_probs per chunk) gives figures/<env>_auto_arm_probs.png,
+    one panel per run, titled with the bandit's rule from the cell's config.json; a cell without
+    arm probabilities gets none."""
+    import matplotlib.figure
+
+    args, _ = reproduce.parse(argv(tmp_path, "methods=auto"))
+    _, cells = reproduce.make_cells(args, [])
+    (cell,) = cells
+    folder = Path(args.out) / "cells" / cell.id
+    folder.mkdir(parents=True)
+    (folder / "config.json").write_text(json.dumps({"arms": [0.2, 0.5], "eta": 0.2, "learning_starts": 300, "bandit": "top"}))
+    rows = [reproduce.curve_csv([{"step": s, "run": r, "seed": r, "return": 1.0, "arm_probs": [p, 1 - p]}
+                                 for s, p in ((200, 0.5), (400, 0.7)) for r in (0, 1)])]
+    (folder / "curve.csv").write_text(rows[0])
+    loaded = {cell.id: {"runs": [{"index": 0, "seed": 0}, {"index": 1, "seed": 1}], "evals": [], "eval": None}}
+    titles = []
+    real = matplotlib.figure.Figure.suptitle
+    monkeypatch.setattr(matplotlib.figure.Figure, "suptitle", lambda self, t, **kw: (titles.append(t), real(self, t, **kw))[1])
+    figs = reproduce.make_figures(args, "pointmass", {cell.id: cell}, loaded, {}, {}, tmp_path / "figures")
+    assert [p.name for p in figs][-1] == "pointmass_auto_arm_probs.png"
+    assert (tmp_path / "figures" / "pointmass_auto_arm_probs.png").read_bytes()[:8] == PNG
+    assert any("bandit=top" in t for t in titles)
+    (folder / "curve.csv").write_text(reproduce.curve_csv([{"step": 200, "run": 0, "seed": 0, "return": 1.0}]))
+    figs = reproduce.make_figures(args, "pointmass", {cell.id: cell}, loaded, {}, {}, tmp_path / "figures2")
+    assert "pointmass_auto_arm_probs.png" not in [p.name for p in figs]
