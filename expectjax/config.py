@@ -296,7 +296,6 @@ def validate(c: Config) -> None:
     _validate_devices(c)
 
 
-
 def _refuse_other_families_keys(c: Config) -> None:
     """A key only another algorithm family reads, set away from its default, would be ignored
     without a word (``algo=sac eta=0.5``): refused, naming the family that reads it."""
