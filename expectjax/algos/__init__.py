@@ -71,8 +71,12 @@ def _validate_td3(c) -> None:
             raise ConfigError(f"alpha/arms values must lie in the open interval (0, 1); got {a!r}")
     if c.bandit not in BANDIT_RULES:
         raise ConfigError(f"bandit={c.bandit!r} is not known; accepted: {', '.join(BANDIT_RULES)}")
-    if c.bandit != "paper" and c.algo != "auto":
-        raise ConfigError(f"bandit= applies to algo=auto only (its arm selection); got algo={c.algo} bandit={c.bandit}")
+    if c.algo != "auto":  # AutoExpectRL's keys, left at their defaults by the other three
+        for f in dataclasses.fields(TD3Keys):
+            default = f.default_factory() if f.default is dataclasses.MISSING else f.default
+            if getattr(c, f.name) != default:
+                raise ConfigError(f"{f.name} applies to algo=auto only (its heads and bandit); got algo={c.algo} "
+                                  f"{f.name}={getattr(c, f.name)}")
     if c.algo == "auto" and c.dr:
         raise ConfigError(
             "algo=auto with dr=true is refused: AutoExpectRL's bandit compares returns of consecutive "
