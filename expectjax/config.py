@@ -304,11 +304,10 @@ def _refuse_other_families_keys(c: Config) -> None:
     for entry in algos_lib.REGISTRY:
         if entry is own or entry.keys is None:
             continue
-        for f in dataclasses.fields(entry.keys):
-            default = f.default_factory() if f.default is dataclasses.MISSING else f.default
-            if f.name not in own_keys and getattr(c, f.name) != default:
-                raise ConfigError(f"{f.name} applies to algo={'|'.join(entry.names)} only; got algo={c.algo} "
-                                  f"{f.name}={_dump(getattr(c, f.name))}")
+        for k in algos_lib.changed_keys(entry.keys, c):
+            if k not in own_keys:
+                raise ConfigError(f"{k} applies to algo={'|'.join(entry.names)} only; got algo={c.algo} "
+                                  f"{k}={_dump(getattr(c, k))}")
 
 
 # --- devices and processes (docs/sharding.md) ---------------------------------------------------

@@ -32,6 +32,16 @@ class Entry:
     presets: Mapping[str, Callable[[], dict]] = dataclasses.field(default_factory=dict)  # preset= name -> overrides
 
 
+def changed_keys(keys: type, c) -> list[str]:
+    """The fields of the key dataclass ``keys`` whose value in config ``c`` is not the default."""
+    out = []
+    for f in dataclasses.fields(keys):
+        default = f.default_factory() if f.default is dataclasses.MISSING else f.default
+        if getattr(c, f.name) != default:
+            out.append(f.name)
+    return out
+
+
 # ------------------------------------------------------------------------------- TD3 family
 BANDIT_RULES = ("paper", "top")  # AutoExpectRL's bandit= (expectjax/bandit.py)
 
@@ -72,11 +82,8 @@ def _validate_td3(c) -> None:
     if c.bandit not in BANDIT_RULES:
         raise ConfigError(f"bandit={c.bandit!r} is not known; accepted: {', '.join(BANDIT_RULES)}")
     if c.algo != "auto":  # AutoExpectRL's keys, left at their defaults by the other three
-        for f in dataclasses.fields(TD3Keys):
-            default = f.default_factory() if f.default is dataclasses.MISSING else f.default
-            if getattr(c, f.name) != default:
-                raise ConfigError(f"{f.name} applies to algo=auto only (its heads and bandit); got algo={c.algo} "
-                                  f"{f.name}={getattr(c, f.name)}")
+        for k in changed_keys(TD3Keys, c):
+            raise ConfigError(f"{k} applies to algo=auto only (its heads and bandit); got algo={c.algo} {k}={getattr(c, k)}")
     if c.algo == "auto" and c.dr:
         raise ConfigError(
             "algo=auto with dr=true is refused: AutoExpectRL's bandit compares returns of consecutive "
