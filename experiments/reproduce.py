@@ -128,8 +128,9 @@ def budget_of(table: str, budget: str) -> Budget:
         return Budget("provisional (CPU)", ("hopper",), ("td3", "td3_single", "expectrl"), (0.3,), 3, 300_000,
                       run_args=("hidden=64,64",), eval_every=100_000)
     if budget == "reduced":
-        if table == "1":
-            return Budget("reduced", ("hopper", "walker2d"), t1, (0.2, 0.3, 0.4), 5, 1_000_000)
+        if table == "1":  # TD3 one critic's row from the ExpectRL program's alpha 0.5 (derived_single)
+            return Budget("reduced", ("hopper", "walker2d"), ("td3", "expectrl", "auto"), (0.2, 0.3, 0.4, 0.5), 5,
+                          1_000_000)
         return Budget("reduced", ("hopper1",), t2, (0.2, 0.3, 0.4), 5, 2_000_000)
     if table == "1":  # full: the paper's protocol
         return Budget("full protocol", tuple(paper.TABLE1), t1, (0.2, 0.3, 0.4), paper.PAPER_SEEDS, paper.NOMINAL_STEPS)
@@ -178,6 +179,43 @@ class Cell:
         if self.alphas:
             a.append("alpha=" + ",".join(f"{x:g}" for x in self.alphas))
         return a + list(self.run_args) + [f"out={folder}", "overwrite=true"]
+
+
+@dataclasses.dataclass(frozen=True)
+class DerivedCell(Cell):
+    """Table 1's TD3-one-critic row read from an ExpectRL cell's alpha = 0.5 runs: at alpha 1/2
+    the expectile loss is half the squared error, and Adam's step is invariant to a constant
+    factor of the loss (up to its epsilon), so those runs train TD3 with one critic in the same
+    program as the sweep. Not trained on its own; shown only when the campaign has no
+    td3_single cell of that env."""
+
+    @property
+    def label(self) -> str:
+        return "TD3 1 critic (ExpectRL α = 0.5)"
+
+
+def derived_single(table: str, env_cells: dict, loaded: dict) -> tuple[dict, dict]:
+    """Table 1: with no td3_single cell for the env, an ExpectRL cell whose sweep holds 0.5 gives
+    that row (``DerivedCell``), and its own view keeps the alphas below 0.5 (the paper's "best
+    alpha" is a pessimistic one). Returns new (env_cells, loaded); the inputs are not changed."""
+    ex = next((c for c in env_cells.values() if c.method == "expectrl" and not c.suffix), None)
+    if table != "1" or ex is None or any(c.method == "td3_single" for c in env_cells.values()):
+        return env_cells, loaded
+    if not any(abs(a - 0.5) < 1e-9 for a in ex.alphas):
+        return env_cells, loaded
+    half = lambda r: r["alpha"] is not None and abs(r["alpha"] - 0.5) < 1e-9  # noqa: E731
+    d = DerivedCell(**{**dataclasses.asdict(ex), "method": "td3_single", "alphas": (0.5,),
+                       "run_args": tuple(ex.run_args)})
+    cells, loaded = dict(env_cells), dict(loaded)
+    cells[d.id] = d
+    src = loaded.get(ex.id)
+    if src is None:
+        loaded[d.id] = None
+    else:
+        loaded[d.id] = {**src, "runs": [{**r, "alpha": None} for r in src["runs"] if half(r)], "evals": [],
+                        "derived_from": ex.id}
+        loaded[ex.id] = {**src, "runs": [r for r in src["runs"] if not half(r)]}
+    return cells, loaded
 
 
 def make_cells(args: Args, extra: list[str]) -> tuple[Budget, list[Cell]]:
@@ -562,11 +600,11 @@ def write_report(args: Args, budget: Budget, cells: list[Cell], status: dict) ->
     figures = []
     for env in envs:
         unit = paper.scale(env)
-        env_cells = {c.id: c for c in cells if c.env == env}
+        env_cells, env_loaded = derived_single(args.table, {c.id: c for c in cells if c.env == env}, loaded)
         stats: dict[str, dict] = {}
         for cid, c in env_cells.items():
-            if loaded[cid] is not None:
-                stats[c.method + c.suffix] = {m: cell_stats(loaded[cid], m) for m, _ in metric_cols}
+            if env_loaded[cid] is not None:
+                stats[c.method + c.suffix] = {m: cell_stats(env_loaded[cid], m) for m, _ in metric_cols}
         result["envs"][env] = {"stats": _jsonable(stats)}
         pcells = (paper.TABLE2 if args.table == "2" else paper.TABLE1).get(env, {})
         md += [f"## {paper.PAPER_ROW.get(env, env)} ({env})", ""]
@@ -575,7 +613,8 @@ def write_report(args: Args, budget: Budget, cells: list[Cell], status: dict) ->
         for cid, c in env_cells.items():
             key = c.method + c.suffix
             st = stats.get(key)
-            state = status.get(cid) or ("done" if loaded[cid] else "not started")
+            src = {c2.method: i for i, c2 in env_cells.items()}.get("expectrl") if isinstance(c, DerivedCell) else cid
+            state = status.get(src) or ("done" if env_loaded[cid] else "not started")
             pc = pcells.get(c.method)
             prow = []
             for m, pk in metric_cols:
@@ -605,8 +644,8 @@ def write_report(args: Args, budget: Budget, cells: list[Cell], status: dict) ->
             md += ["Orderings the paper claims:", ""]
             md += [common.md_table(["claim", "ours", "Δ ± SE (ours)", "paper's cells"],
                                    [[k, v["text"], _fmt_diff(v, unit), v["paper"]] for k, v in claims.items()]), ""]
-        md += bias_section(env_cells, loaded, unit)
-        figures += make_figures(args, env, env_cells, loaded, stats, pcells, out / "figures")
+        md += bias_section(env_cells, env_loaded, unit)
+        figures += make_figures(args, env, env_cells, env_loaded, stats, pcells, out / "figures")
     if args.table == "numenvs":
         md += numenvs_section(cells, loaded)
     md += ["## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in figures] + [""]
@@ -752,7 +791,7 @@ def make_figures(args: Args, env: str, env_cells: dict, loaded: dict, stats: dic
     # training curves (curve.csv) and the value estimates over training (evals.jsonl)
     curves, qg = {}, {}
     for cid, c in env_cells.items():
-        if loaded[cid] is None:
+        if loaded[cid] is None or isinstance(c, DerivedCell):  # its runs' curves are the ExpectRL cell's α=0.5
             continue
         rows = _curve_rows(Path(args.out) / "cells" / cid / "curve.csv")
         group = (lambda r, lab=c.label: lab if r.get("alpha") is None else f"{lab} α={r['alpha']:g}")

@@ -2,6 +2,7 @@
 finished, the second stopped mid-training at a chunk boundary, then resumed from its checkpoint;
 the table with both, the orderings, the diagnostic and the figures; its refusals."""
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -92,9 +93,9 @@ def test_dry_run_lists_the_reduced_cells(capsys):
     assert reproduce.run(["table=1", "dry_run=true"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert [x.split(":")[0] for x in lines] == [f"{e}/{m}" for e in ("hopper", "walker2d")
-                                               for m in ("td3", "td3_single", "expectrl", "auto")]
+                                               for m in ("td3", "expectrl", "auto")]
     assert all("steps=1000000" in x and "seeds=5" in x and f"num_envs={reproduce.DEFAULT_NUM_ENVS}" in x for x in lines)
-    assert "alpha=0.2,0.3,0.4" in lines[2] and "eval_episodes=30" in lines[0]
+    assert "alpha=0.2,0.3,0.4,0.5" in lines[1] and "eval_episodes=30" in lines[0]
     assert reproduce.run(["table=2", "dry_run=true"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 3 and all("env=hopper1" in x and "steps=2000000" in x and "eval_grid=10" in x for x in lines)
@@ -104,6 +105,32 @@ def test_dry_run_lists_the_reduced_cells(capsys):
     assert reproduce.run(["table=1", "budget=cpu", "dry_run=true"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 3 and all("hidden=64,64" in x and "steps=300000" in x and "seeds=3" in x for x in lines)
+
+
+def test_td3_one_critic_row_from_the_expectrl_cells_alpha_half():
+    """Table 1's TD3-one-critic row is the ExpectRL cell's alpha 0.5 runs when the campaign has no
+    td3_single cell; the ExpectRL view (its best alpha) keeps the alphas below 0.5 only."""
+    kw = dict(table="1", env="hopper", seeds=2, steps=100, num_envs=1, episodes=1, grid=1, nominal_only=True,
+              eval_every=50, run_args=())
+    ex = reproduce.Cell(method="expectrl", algo="expectrl", alphas=(0.3, 0.5), **kw)
+    td3 = reproduce.Cell(method="td3", algo="td3", alphas=(), **kw)
+    runs = [{"alpha": a, "nominal": v} for a, v in ((0.3, 1.0), (0.3, 3.0), (0.5, 10.0), (0.5, 14.0))]
+    loaded = {ex.id: {"runs": runs, "evals": [1], "eval": None}, td3.id: None}
+    cells, view = reproduce.derived_single("1", {ex.id: ex, td3.id: td3}, loaded)
+    d = cells["hopper/td3_single"]
+    assert isinstance(d, reproduce.DerivedCell) and d.label == "TD3 1 critic (ExpectRL α = 0.5)"
+    assert reproduce.cell_stats(view[d.id], "nominal")["all"]["mean"] == 12.0
+    st = reproduce.cell_stats(view[ex.id], "nominal")
+    assert list(st["per_alpha"]) == [0.3] and st["all"]["mean"] == 2.0
+    assert loaded[ex.id]["runs"] is runs and len(runs) == 4  # the inputs are not changed
+    claims = reproduce.orderings("1", {"expectrl": {"nominal": st}, "td3_single": {"nominal": reproduce.cell_stats(
+        view[d.id], "nominal")}}, {}, {c.method for c in cells.values()})
+    assert claims["ExpectRL (best α < 0.5) > TD3 one critic"]["holds"] is False
+    # a real td3_single cell, another table or a sweep without 0.5: nothing derived
+    single = reproduce.Cell(method="td3_single", algo="td3_single", alphas=(), **kw)
+    for table, cs in (("1", {ex.id: ex, single.id: single}), ("2", {ex.id: ex}),
+                      ("1", {ex.id: dataclasses.replace(ex, alphas=(0.3,))})):
+        assert reproduce.derived_single(table, cs, {**loaded, single.id: None}) == (cs, {**loaded, single.id: None})
 
 
 def test_orderings_by_hand():
