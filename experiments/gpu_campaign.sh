@@ -19,7 +19,7 @@
 #   rest of the queue does not start.
 #
 # Example: Table 1's hopper cells, one invocation per method:
-#   for m in td3_single expectrl td3 auto; do set -- "$@" "$m" "reproduce.py table=1 envs=hopper methods=$m progress=false"; done
+#   for m in expectrl td3 auto; do set -- "$@" "$m" "reproduce.py table=1 envs=hopper methods=$m progress=false"; done
 #   bash experiments/gpu_campaign.sh start "$@"
 set -u
 PY=${PY:-python}
