@@ -21,10 +21,10 @@ smoke:
 	$(PY) -m expectjax.run preset=smoke
 
 bench:
-	$(PY) experiments/bench.py
+	$(PY) experiments/probes/bench.py
 
-# the GPU benchmark suite (experiments/gpu_suite.sh): make gpu-bench OUT=FOLDER [PHASE=bench|update|envstep|ant] [BUDGET_S=SECONDS]
+# the GPU benchmark suite (experiments/probes/gpu_suite.sh): make gpu-bench OUT=FOLDER [PHASE=bench|update|envstep|ant] [BUDGET_S=SECONDS]
 PHASE ?= bench
 gpu-bench:
 	@if [ -z "$(OUT)" ]; then echo "make gpu-bench: set OUT=FOLDER, the folder that receives the JSON results" >&2; exit 2; fi
-	OUT="$(OUT)" BUDGET_S="$(BUDGET_S)" PY="$(PY)" bash experiments/gpu_suite.sh $(PHASE)
+	OUT="$(OUT)" BUDGET_S="$(BUDGET_S)" PY="$(PY)" bash experiments/probes/gpu_suite.sh $(PHASE)

@@ -165,7 +165,7 @@ def test_paper_numbers_cover_every_cell():
 def test_precompile_workers_report_rows_and_errors(tmp_path):
     """A worker's JSON line becomes its row; a worker that prints none (a crash, with more
     output on stderr than a pipe holds) becomes an error row with its stderr's tail."""
-    from experiments import precompile
+    from experiments.probes import precompile
 
     worker = tmp_path / "worker.py"
     worker.write_text(
@@ -185,7 +185,7 @@ def test_precompile_workers_report_rows_and_errors(tmp_path):
 
 
 def test_precompile_worker_argv_and_bench_variants():
-    from experiments import bench, precompile
+    from experiments.probes import bench, precompile
 
     argv = ["--envs", "hopper3", "--precompile", "3", "--iters=5", "--precompile=2", "--out", "x.json"]
     assert precompile.drop_option(argv, "--precompile") == ["--envs", "hopper3", "--iters=5", "--out", "x.json"]
@@ -216,7 +216,7 @@ def test_precompile_workers_die_with_their_parent(tmp_path):
         "time.sleep(120)\n"
     )
     parent = subprocess.Popen(
-        [sys.executable, "-c", f"from experiments import precompile; precompile.run_workers({str(worker)!r}, [], 4, 2)"],
+        [sys.executable, "-c", f"from experiments.probes import precompile; precompile.run_workers({str(worker)!r}, [], 4, 2)"],
         cwd=REPO,
     )
     pid_files = [tmp_path / "pid0", tmp_path / "pid1"]
@@ -243,12 +243,12 @@ def test_precompile_workers_die_with_their_parent(tmp_path):
 
 # ----------------------------------------------------------------------- the GPU suite script
 def test_gpu_suite_needs_out_and_a_known_phase(tmp_path):
-    """experiments/gpu_suite.sh: one-line errors with exit code 2, and (with PY=echo standing in
+    """experiments/probes/gpu_suite.sh: one-line errors with exit code 2, and (with PY=echo standing in
     for python) the commands it would run, with no time limit unless BUDGET_S is given."""
     import os
     import subprocess
 
-    script = str(REPO / "experiments" / "gpu_suite.sh")
+    script = str(REPO / "experiments" / "probes" / "gpu_suite.sh")
 
     def suite(*args, **env):
         base = {k: v for k, v in os.environ.items() if k not in ("OUT", "BUDGET_S")}
@@ -269,6 +269,9 @@ def test_gpu_suite_needs_out_and_a_known_phase(tmp_path):
     r = suite("bench", OUT=str(tmp_path / "o"))
     scripts = [x.split()[0].rsplit("/", 1)[-1] for x in r.stdout.splitlines() if ".py" in x]
     assert r.returncode == 0 and scripts == ["bench.py", "bench.py", "rejax_compare.py", "bench.py"]
+    paths = {x.split()[0] for x in r.stdout.splitlines() if ".py" in x}  # the suite runs its neighbours
+    assert paths == {str(REPO / "experiments" / "probes" / s) for s in ("bench.py", "rejax_compare.py")}
+    assert all(Path(p).is_file() for p in paths)
 
 
 # ------------------------------------------------------------------- the env-step timing loop
@@ -280,7 +283,7 @@ def test_env_step_timing_loop_on_the_toy():
     import jax.numpy as jnp
 
     from expectjax.toy import PointMass
-    from experiments.env_solver_probe import rollout_programs, time_rollouts
+    from experiments.probes.env_solver_probe import rollout_programs, time_rollouts
 
     env = PointMass()
     reset, rollout, keys, omegas = rollout_programs(env, 3, 4)
@@ -307,7 +310,7 @@ def test_update_probe_floor_counts_float32_master_weights_under_bfloat16_compute
     from conftest import toy_config
     from expectjax.toy import PointMass
     from expectjax.train import make_train
-    from experiments.update_probe import floor_bytes_per_grad_step
+    from experiments.probes.update_probe import floor_bytes_per_grad_step
 
     got = {}
     for dtype in ("float32", "bfloat16"):
@@ -323,7 +326,7 @@ def test_update_probe_floor_counts_float32_master_weights_under_bfloat16_compute
 
 # ------------------------------------------------------------ solver_corners_mjx --merge
 def test_solver_corners_merge_refuses_a_missing_or_foreign_file_in_one_line(tmp_path, capsys):
-    from experiments import solver_corners_mjx as sc
+    from experiments.probes import solver_corners_mjx as sc
 
     part = Path(__file__).resolve().parents[1] / "experiments" / "results" / "solver_corners_mjx" / "walker2d_xml_ls.json"
     out = tmp_path / "merged.json"

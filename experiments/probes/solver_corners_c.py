@@ -13,7 +13,7 @@ into its model by hand, Newton with the cap lifted to the XML's 100 and the line
 (the iterations of that step's last solve: RK4's last stage) and reports, per env, set and
 action kind, the largest count seen and its share of steps at each count.
 
-    nice -n 10 python experiments/solver_corners_c.py --steps 300 --seeds 2
+    nice -n 10 python experiments/probes/solver_corners_c.py --steps 300 --seeds 2
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import warnings
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
 
 import mujoco  # noqa: E402
 

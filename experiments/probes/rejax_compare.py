@@ -1,6 +1,6 @@
 """Side by side with Rejax's TD3 (pure JAX, vmapped): same seeds, same steps, same Brax hopper.
 
-    python experiments/rejax_compare.py --seeds 40 --steps 100000 --out $OUT/rejax.json
+    python experiments/probes/rejax_compare.py --seeds 40 --steps 100000 --out $OUT/rejax.json
 
 Rejax (`rejax` from PyPI, with distrax, gymnax, tfp-nightly) steps `brax.envs.create("hopper")`
 (Brax's own hopper model and default pipeline, not MJX); its TD3 collects one transition per
@@ -11,7 +11,7 @@ Gymnasium-parity MJX hopper, all at UTD 1: on the Brax hopper at num_envs 1 (the
 sequencing) and at --num-envs (the fast setting), on ours at --num-envs. Rejax's TD3 fixes its
 networks at 64 x 64 (swish), so ours default to --hidden 64,64 here. Compile time is reported
 apart from the timed run; ``--precompile N`` compiles the rows first in N processes (keep N
-small: experiments/precompile.py). Needs, beside expectjax: rejax 0.1.3, gymnax 0.0.9
+small: experiments/probes/precompile.py). Needs, beside expectjax: rejax 0.1.3, gymnax 0.0.9
 (1.0 breaks rejax), distrax, tfp-nightly, dm-tree, gast, decorator, six; as wheels:
 ``pip download --no-deps -d .whl_extra --python-version 3.12 --only-binary=:all: rejax==0.1.3
 gymnax==0.0.9 distrax tfp-nightly dm-tree gast decorator six``, then install from ``.whl_extra``
@@ -26,8 +26,8 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from experiments import precompile  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+from experiments.probes import precompile  # noqa: E402
 
 if precompile.wants_cache(sys.argv):  # before jax is imported
     precompile.enable_cache()

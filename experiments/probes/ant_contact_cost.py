@@ -4,9 +4,9 @@ physics steps, 84 more observations, the contact cost) per env step.
 Times the jitted ``lax.scan`` of ``--scan-steps`` batched steps of ``vmap(env.step)`` over N
 slots (uniform random actions, reference omega of ant1), with and without contact forces, after
 a warm-up call, best of ``--repeats``: env_solver_probe.py's timing loop
-(:func:`experiments.env_solver_probe.time_rollouts`), which reports the mean instead.
+(:func:`experiments.probes.env_solver_probe.time_rollouts`), which reports the mean instead.
 
-    nice -n 10 python experiments/ant_contact_cost.py --num-envs 1,16
+    nice -n 10 python experiments/probes/ant_contact_cost.py --num-envs 1,16
 """
 
 from __future__ import annotations
@@ -16,12 +16,12 @@ import json
 import os
 import sys
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
 
 import jax  # noqa: E402
 
 from expectjax import envs  # noqa: E402
-from experiments.env_solver_probe import time_rollouts  # noqa: E402  (the timing loop of the env-step probes)
+from experiments.probes.env_solver_probe import time_rollouts  # noqa: E402  (the timing loop of the env-step probes)
 
 
 def main(argv=None):

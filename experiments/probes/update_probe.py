@@ -1,8 +1,8 @@
 """The update alone: ms per gradient step of R vmapped TD3 learners, no env in the timed program.
 
-    python experiments/update_probe.py --runs 1,40,200 --variant base --variant update_unroll=5 \
+    python experiments/probes/update_probe.py --runs 1,40,200 --variant base --variant update_unroll=5 \
         --out $OUT/update.json
-    python experiments/update_probe.py --quick          # tiny, for a CPU
+    python experiments/probes/update_probe.py --quick          # tiny, for a CPU
 
 Each row builds the learner of ``bench.py`` (ExpectRL, hopper3's observation and action sizes,
 paper hyperparameters: batch 100, policy delay 2, [400, 300]) for R runs, fills every run's
@@ -34,8 +34,8 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from experiments.bench import _parse_variant, _peak_bytes  # noqa: E402  (neither imports jax at import)
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+from experiments.probes.bench import _parse_variant, _peak_bytes  # noqa: E402  (neither imports jax at import)
 
 
 def floor_bytes_per_grad_step(learner, runs: int, policy_delay: int) -> tuple[int, str]:

@@ -1,6 +1,6 @@
 """Figures and a summary table of the GPU learning runs kept under experiments/results/.
 
-    python experiments/plot_gpu_runs.py [FOLDER [TITLE]]   (default: experiments/results/h100_20261212_learning)
+    python experiments/probes/plot_gpu_runs.py [FOLDER [TITLE]]   (default: experiments/results/h100_20261212_learning)
 
 Reads each run folder's metrics.jsonl / runs.json / config.json (the files
 ``python -m expectjax.run`` writes) and writes into the same folder:
@@ -18,7 +18,7 @@ import csv
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from expectjax import plots  # noqa: E402
 from expectjax.io import write_text_atomic  # noqa: E402

@@ -14,9 +14,9 @@
 Prints both tables and writes JSON to ``--out``. On a CPU use ``--quick`` (two settings
 per env, few steps, N in {1, 4}). Examples::
 
-    python experiments/env_solver_probe.py --quick
-    python experiments/env_solver_probe.py --skip-timing              # full deviation grid
-    python experiments/env_solver_probe.py --skip-deviation --envs hopper,ant   # on a GPU
+    python experiments/probes/env_solver_probe.py --quick
+    python experiments/probes/env_solver_probe.py --skip-timing              # full deviation grid
+    python experiments/probes/env_solver_probe.py --skip-deviation --envs hopper,ant   # on a GPU
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ import warnings
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from experiments import precompile  # noqa: E402
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
+from experiments.probes import precompile  # noqa: E402
 
 if precompile.wants_cache(sys.argv):  # before jax is imported
     precompile.enable_cache()

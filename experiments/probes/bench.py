@@ -1,8 +1,8 @@
 """Training (and evaluation) throughput of expectjax: one table, one JSON.
 
-    python experiments/bench.py                       # hopper3 and ant3, R in {1,10,40,200}, num_envs in {1,10,100}
-    python experiments/bench.py --envs hopper3 --runs 1,40 --num-envs 1,100 --iters 20
-    python experiments/bench.py --quick               # tiny, for a CPU
+    python experiments/probes/bench.py                       # hopper3 and ant3, R in {1,10,40,200}, num_envs in {1,10,100}
+    python experiments/probes/bench.py --envs hopper3 --runs 1,40 --num-envs 1,100 --iters 20
+    python experiments/probes/bench.py --quick               # tiny, for a CPU
 
 Each configuration trains ExpectRL (paper hyperparameters, UTD 1: train_freq = gradient_steps =
 100) with learning on from the first iteration, so every timed iteration collects 100
@@ -21,8 +21,8 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from experiments import precompile  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+from experiments.probes import precompile  # noqa: E402
 
 
 def _peak_bytes():

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The GPU benchmark suite, one phase per invocation, one program compiling at a time.
 #
-#   OUT=FOLDER [BUDGET_S=SECONDS] bash experiments/gpu_suite.sh PHASE [ARGS...]
+#   OUT=FOLDER [BUDGET_S=SECONDS] bash experiments/probes/gpu_suite.sh PHASE [ARGS...]
 #   make gpu-bench OUT=FOLDER [PHASE=bench] [BUDGET_S=SECONDS]
 #
 # PHASE:
@@ -9,13 +9,13 @@
 #            with each update option (update_unroll=5, fused_adam=true, both, flat_update=true,
 #            compute_dtype=bfloat16, gradient_steps=20 batch_size=500); R = 40 x 1 env slot with
 #            and without batched_resets=true; then Rejax's TD3 side by side (needs rejax:
-#            experiments/rejax_compare.py); then the R = 40 row again with XLA:GPU command
+#            experiments/probes/rejax_compare.py); then the R = 40 row again with XLA:GPU command
 #            buffers for loops and conditionals
-#   update   the update alone (experiments/update_probe.py): R in {1, 40, 200} x the update
+#   update   the update alone (experiments/probes/update_probe.py): R in {1, 40, 200} x the update
 #            options (update_unroll, fused_adam, flat_update, compute_dtype), then R in {40, 200}
 #            with command buffers (compiles in seconds: no MJX)
 #   envstep  env step cost of hopper, walker2d, humanoidstandup at 1 / 400 / 4096 envs, shipped
-#            solver settings vs the XML's (experiments/env_solver_probe.py)
+#            solver settings vs the XML's (experiments/probes/env_solver_probe.py)
 #   ant      ant3 training throughput: the naive row and R = 40 x 100 env slots
 #
 # OUT (required): the folder that receives the results, one JSON per step of the phase, written
@@ -23,11 +23,11 @@
 # BUDGET_S (optional): a time limit for the whole phase in seconds; each step gets a share of
 # what is left. Default: no limit.
 # ARGS go to the phase's first script (argparse keeps an option's last value), e.g.
-#   OUT=out bash experiments/gpu_suite.sh envstep --envs humanoidstandup
+#   OUT=out bash experiments/probes/gpu_suite.sh envstep --envs humanoidstandup
 set -u
 PY=${PY:-python}
 HERE=$(cd "$(dirname "$0")" && pwd)
-usage="usage: OUT=FOLDER [BUDGET_S=SECONDS] bash experiments/gpu_suite.sh bench|update|envstep|ant [ARGS...]"
+usage="usage: OUT=FOLDER [BUDGET_S=SECONDS] bash experiments/probes/gpu_suite.sh bench|update|envstep|ant [ARGS...]"
 
 if [ $# -lt 1 ]; then echo "gpu_suite.sh: no phase given; $usage" >&2; exit 2; fi
 PHASE=$1; shift

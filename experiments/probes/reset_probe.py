@@ -1,6 +1,6 @@
 """What the collector's per-step resets cost: one batched env step with and without them.
 
-    python experiments/reset_probe.py --env hopper --runs 2 --num-envs 100,1 --steps 10
+    python experiments/probes/reset_probe.py --env hopper --runs 2 --num-envs 100,1 --steps 10
 
 Every collector step (``expectjax/algos/collector.py``) builds a fresh env state for every slot
 (``reset_slots``: ``vmap(env.reset)``) and keeps it where the slot's episode ended, because a
@@ -29,7 +29,7 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 
 class _ConstantReset:

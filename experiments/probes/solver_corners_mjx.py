@@ -1,6 +1,6 @@
 """Newton iterations MJX needs at the corners and edges of every set's box, and the shipped caps' agreement there.
 
-The MJX counterpart of ``experiments/solver_corners_c.py`` (same points, same action kinds,
+The MJX counterpart of ``experiments/probes/solver_corners_c.py`` (same points, same action kinds,
 imported from it): for every env, the corners and edge midpoints of its sets 1, 2 and 3, as
 omegas of the env's 3-parameter set (coordinates outside a set at the XML's values). All
 points x action kinds (uniform random, bang-bang) x seeds run as one ``vmap`` batch, so each
@@ -24,7 +24,7 @@ the CPU in float32, the line search at the shipped ``ls_iterations`` (8):
 ``--xml-ls`` adds (c): 100 iterations with the XML's line search 50 (its own compile), the
 XML's own settings, with the shipped caps' agreement against it.
 
-    nice -n 10 python experiments/solver_corners_mjx.py --envs hopper --steps 100 --seeds 2 --check-stock
+    nice -n 10 python experiments/probes/solver_corners_mjx.py --envs hopper --steps 100 --seeds 2 --check-stock
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -50,7 +50,7 @@ from mujoco.mjx._src.types import DisableBit, OptionJAX, SolverType  # noqa: E40
 
 from expectjax import envs  # noqa: E402
 from expectjax.envs.mjx_compat import installed_versions  # noqa: E402
-from experiments.solver_corners_c import ACTION_KINDS, SETS, action, extreme_points, xml_values  # noqa: E402
+from experiments.probes.solver_corners_c import ACTION_KINDS, SETS, action, extreme_points, xml_values  # noqa: E402
 
 XML_ITERATIONS, XML_LS = 100, 50
 DEFAULT_OUT = os.path.join("experiments", "results", "solver_corners_mjx", "solver_corners_mjx.json")
