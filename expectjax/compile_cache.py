@@ -20,7 +20,7 @@ flags, the devices and the jax / jaxlib versions, and load one instead of compil
   ``JAX_COMPILATION_CACHE_DIR`` without ``$EXPECTJAX_COMPILE_CACHE``) is left to jax as it is.
 
 Delete the folder at will (``rm -rf ~/.cache/expectjax``).
-Timing scripts (``experiments/bench.py``, ``env_solver_probe.py``, ``update_probe.py``) do not
+Timing scripts (``experiments/probes/bench.py``, ``env_solver_probe.py``, ``update_probe.py``) do not
 call :func:`enable`: they report compile times, which a cache would turn into load times.
 """
 

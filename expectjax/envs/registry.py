@@ -22,11 +22,11 @@ TOY_ENVS = tuple(TOY_SET_DIMS)
 
 # Constraint-solver settings per env (Newton). The XMLs ask for 100 iterations (PGS 50 for
 # HumanoidStandup) and 50 line-search iterations; under vmap MJX pays for the worst slot of
-# a batch and for every line-search iteration. First chosen with experiments/env_solver_probe.py
+# a batch and for every line-search iteration. First chosen with experiments/probes/env_solver_probe.py
 # at the XMLs' own parameters (below Ant 8 / HalfCheetah 4 / Hopper 2 / Walker 4 /
 # HumanoidStandup 8 iterations the Newton loop is cut before convergence); then checked at the
-# corners and edges of every set's box with experiments/solver_corners_c.py (MuJoCo C) and
-# experiments/solver_corners_mjx.py (MJX, every solve of a physics step, RK4 stages included),
+# corners and edges of every set's box with experiments/probes/solver_corners_c.py (MuJoCo C) and
+# experiments/probes/solver_corners_mjx.py (MJX, every solve of a physics step, RK4 stages included),
 # where the largest count seen (the larger of the two engines') was Ant 8, HalfCheetah 8,
 # Hopper 5, Walker 7, HumanoidStandup 9 (docs/envs.md). Caps: the larger of the previous cap
 # and max(1.5 x that count, count + 2), rounded up to even.
