@@ -2,12 +2,14 @@
 terminates, omega drawn per episode with DR), on the suite's one small MJX training program
 (conftest.HOPPER1_DR, shared with the algorithm digest). HumanoidStandup (control range +-0.4,
 17 actuators) is written in CASES and passes (verified: its program compiles in ~6 min on a
-2-core CPU, the tests then take seconds), but is not enabled for that cost; enable it by adding
-it to ENABLED.
+2-core CPU, the tests then take seconds), but is not enabled for that cost; enable it with
+``EXPECTJAX_TRAIN_MJX_ENVS=hopper1,humanoidstandup``.
 
 A few iterations: the warm-up iterations (``learning_starts`` transitions of uniform random
 actions), then 2 learning iterations.
 """
+
+import os
 
 import jax
 import jax.numpy as jnp
@@ -25,7 +27,11 @@ SMALL = dict(num_envs=2, train_freq=20, gradient_steps=2, learning_starts=40, ba
              hidden=[8], chunk_steps=20, steps=200, init="torch")
 
 
-ENABLED = ("hopper1",)
+# EXPECTJAX_TRAIN_MJX_ENVS=hopper1,humanoidstandup runs the cases named (default: hopper1 only)
+ENABLED = tuple(os.environ.get("EXPECTJAX_TRAIN_MJX_ENVS", "hopper1").split(","))
+_unknown = [n for n in ENABLED if n not in CASES]
+if _unknown:
+    raise ValueError(f"EXPECTJAX_TRAIN_MJX_ENVS names {_unknown}; accepted: {', '.join(CASES)}")
 
 
 @pytest.fixture(scope="module", params=list(ENABLED))
