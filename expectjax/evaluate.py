@@ -67,6 +67,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from expectjax import compile_cache
+from expectjax.cross_engine import ENGINES
 from expectjax.envs.robust import UncertaintySetLike
 from expectjax.errors import EvalError
 from expectjax.io import write_json_atomic, write_text_atomic
@@ -91,6 +92,8 @@ __all__ = [
     "LoadedRuns",
     "evaluate_run_folder",
     "evaluate_runs",
+    "c_grid_and_reference",
+    "compare_engines",
     "EvalArgs",
     "main",
 ]
@@ -487,6 +490,7 @@ class EvalArgs:
     memory_mb: Optional[int] = None  # memory budget of the default chunk (default: 1/4 of the device's, 1 GiB on CPU)
     nominal_only: bool = False  # skip the grid (what Table 1 needs)
     auto_eval: str = "best_return"  # algo=auto: best_return (every head, the best reported) | best_weight (the bandit's head only)
+    engine: str = "mjx"  # mjx (eval.json) | mujoco: Gymnasium's C MuJoCo (eval_mujoco.json) | both (+ eval_engines.json)
     progress: bool = True  # tqdm bar over chunks (stderr)
 
 
@@ -497,6 +501,9 @@ USAGE = """usage: python -m expectjax.evaluate run=OUTPUT_FOLDER [grid=10] [epis
 Evaluates every run of a finished training folder (one vmapped program) on its env's
 uncertainty set: per-point mean returns R_k, worst case min_k R_k, average mean_k R_k, and the
 nominal score at the reference omega. Writes eval.json and eval.csv into the folder.
+engine=mujoco plays the same policies, episodes and initial states on Gymnasium's C MuJoCo
+(<Env>-v4, float64, the XML's solver) and writes eval_mujoco.json / eval_mujoco.csv;
+engine=both writes both and eval_engines.json (MJX and C side by side, their differences).
 
 Keys (default):"""
 
@@ -525,6 +532,24 @@ def validate_args(a: EvalArgs) -> None:
         raise EvalError(f"memory_mb must be >= 1; got {a.memory_mb}")
     if a.auto_eval not in AUTO_EVAL:
         raise EvalError(f"auto_eval={a.auto_eval!r} is not known; accepted: {', '.join(AUTO_EVAL)}")
+    if a.engine not in ENGINES:
+        raise EvalError(f"engine={a.engine!r} is not known; accepted: {', '.join(ENGINES)}")
+    if a.engine != "mjx":
+        check_c_engine(RunFolder(a.run).read_config().get("env"), a.engine)
+
+
+def check_c_engine(env_name, engine: str) -> None:
+    """engine=mujoco / both needs an env with a Gymnasium v4 counterpart (not the toy)."""
+    from expectjax.cross_engine import GYM_IDS
+    from expectjax.envs.robust import UnknownNameError, uncertainty_set
+
+    try:
+        base = uncertainty_set(str(env_name)).env
+    except UnknownNameError:
+        base = None
+    if base not in GYM_IDS:
+        raise EvalError(f"engine={engine} needs a MuJoCo env ({', '.join(GYM_IDS)} or one of their sets); "
+                        f"this run's env is {env_name!r}")
 
 
 def check_run_folder(folder) -> Path:
@@ -592,34 +617,57 @@ def _num(x) -> Optional[float]:
 def evaluate_run_folder(folder, grid: int = 10, episodes: int = 30, *, seed: int = 0, chunk: Optional[int] = None,
                         episode_length: Optional[int] = None, memory_mb: Optional[int] = None,
                         nominal_only: bool = False, progress: bool = True, write: bool = True, mesh=None,
-                        auto_eval: str = "best_return") -> dict:
+                        auto_eval: str = "best_return", engine: str = "mjx") -> dict:
     """Evaluates every run of a finished training folder and (``write``) writes eval.json and
     eval.csv into it (atomically). Returns the eval.json dict.
 
     The grid and the reference omega are evaluated together: one compiled program, all runs
     vmapped. A base env with no uncertainty set (D = 0) gets the nominal evaluation only.
     ``mesh``: the slots split over its devices (:func:`run_slots`). ``auto_eval``: which heads of
-    an AutoExpectRL run are evaluated (module docstring).
+    an AutoExpectRL run are evaluated (module docstring). ``engine``: see :func:`evaluate_runs`.
     """
     validate_args(EvalArgs(run=str(folder), grid=grid, episodes=episodes, chunk=chunk, seed=seed,
-                           episode_length=episode_length, memory_mb=memory_mb, auto_eval=auto_eval))
+                           episode_length=episode_length, memory_mb=memory_mb, auto_eval=auto_eval, engine=engine))
     t0 = time.time()
     return evaluate_runs(load_run_folder(folder), folder, grid, episodes, seed=seed, chunk=chunk,
                          episode_length=episode_length, memory_mb=memory_mb, nominal_only=nominal_only,
-                         progress=progress, write=write, mesh=mesh, t0=t0, auto_eval=auto_eval)
+                         progress=progress, write=write, mesh=mesh, t0=t0, auto_eval=auto_eval, engine=engine)
 
 
 def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30, *, seed: int = 0,
                   chunk: Optional[int] = None, episode_length: Optional[int] = None, memory_mb: Optional[int] = None,
                   nominal_only: bool = False, progress: bool = True, write: bool = True, mesh=None,
                   evaluator: Optional[Evaluator] = None, t0: Optional[float] = None,
-                  auto_eval: str = "best_return") -> dict:
+                  auto_eval: str = "best_return", engine: str = "mjx", arrays: Optional[dict] = None) -> dict:
     """:func:`evaluate_run_folder` of runs held in memory: ``loaded`` carries the config, env,
     trainer, runs.json rows and the stacked actor parameters and heads (as
     :func:`load_run_folder` returns them, or as ``python -m expectjax.run eval=true`` holds them
     after training); eval.json and eval.csv go to ``folder``. ``evaluator``: one already built
-    for this env and trainer (its compiled chunk programs are reused; default episode length)."""
+    for this env and trainer (its compiled chunk programs are reused; default episode length).
+
+    ``engine``: ``"mjx"`` (the engine's physics; eval.json / eval.csv), ``"mujoco"`` (the same
+    policies, episodes and initial states on Gymnasium's C MuJoCo, :mod:`expectjax.cross_engine`;
+    eval_mujoco.json / eval_mujoco.csv, no value diagnostic) or ``"both"`` (both files and
+    eval_engines.json: :func:`compare_engines`; returns ``{"mjx": ..., "mujoco": ...,
+    "comparison": ...}``). ``arrays``: a dict that receives the reported per-episode returns
+    ``grid (R, K, E)`` and ``nominal (R, E)``.
+    """
     t0 = time.time() if t0 is None else t0
+    if engine == "both":
+        kw = dict(grid=grid, episodes=episodes, seed=seed, chunk=chunk, episode_length=episode_length,
+                  memory_mb=memory_mb, nominal_only=nominal_only, progress=progress, write=write, mesh=mesh,
+                  auto_eval=auto_eval)
+        am, ac = {}, {}
+        res_m = evaluate_runs(loaded, folder, evaluator=evaluator, t0=t0, engine="mjx", arrays=am, **kw)
+        res_c = evaluate_runs(loaded, folder, engine="mujoco", arrays=ac, **kw)
+        comp = compare_engines(res_m, res_c, am, ac)
+        comp["wall_s"] = round(time.time() - t0, 2)
+        if write:
+            write_json_atomic(RunFolder(folder).eval_engines_json, comp)
+        return {"engine": "both", "mjx": res_m, "mujoco": res_c, "comparison": comp}
+    if engine not in ("mjx", "mujoco"):
+        raise EvalError(f"engine={engine!r} is not known; accepted: {', '.join(ENGINES)}")
+    c_engine = engine == "mujoco"
     env = loaded.env
     uset: UncertaintySetLike = env.uset
     D = _set_dim(uset)
@@ -630,8 +678,10 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
         print(f"expectjax.evaluate: env {loaded.config.env!r} has no uncertainty set: nominal evaluation only",
               file=sys.stderr)
     gamma = float(loaded.config.gamma)
-    value = loaded.critic is not None  # the value-estimation diagnostic (module docstring)
-    if evaluator is not None and episode_length is None and evaluator.with_value == value:
+    value = loaded.critic is not None and not c_engine  # the value-estimation diagnostic (module docstring)
+    if c_engine:
+        ev = None
+    elif evaluator is not None and episode_length is None and evaluator.with_value == value:
         ev = evaluator
     else:
         ev = make_evaluator(env, policy_fn(loaded.trainer), episode_length,
@@ -643,11 +693,19 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
         rep = lambda t: jax.tree_util.tree_map(lambda x: np.repeat(np.asarray(x), H, axis=0), t)  # noqa: E731
         actor, critic = rep(actor), (rep(critic) if value else None)
         head = np.tile(np.arange(H, dtype=np.int32), R)
-    points, grid_ret, nom_ret, chunk_used = grid_and_reference(  # (K, D), (R*H, K, E), (R*H, E)
-        ev, (actor, critic) if value else actor, head, points_per_dim=grid, episodes=episodes,
-        key=jax.random.key(seed), nominal_only=nominal_only, chunk_size=chunk,
-        memory_bytes=None if memory_mb is None else memory_mb << 20, progress=progress,
-        desc=f"eval {loaded.config.env}", mesh=mesh)
+    if c_engine:
+        points, grid_ret, nom_ret, chunk_used = c_grid_and_reference(
+            loaded.trainer, env, actor, head, points_per_dim=grid, episodes=episodes, seed=seed,
+            nominal_only=nominal_only, episode_length=episode_length, chunk_size=chunk, progress=progress,
+            desc=f"eval {loaded.config.env} (mujoco)")
+        episode_length_used = int(env.episode_length if episode_length is None else episode_length)
+    else:
+        points, grid_ret, nom_ret, chunk_used = grid_and_reference(  # (K, D), (R*H, K, E), (R*H, E)
+            ev, (actor, critic) if value else actor, head, points_per_dim=grid, episodes=episodes,
+            key=jax.random.key(seed), nominal_only=nominal_only, chunk_size=chunk,
+            memory_bytes=None if memory_mb is None else memory_mb << 20, progress=progress,
+            desc=f"eval {loaded.config.env}", mesh=mesh)
+        episode_length_used = ev.episode_length
     if value:  # VALUE_STATS at the reference: (R*H, F, E)
         (grid_ret, _), (nom_ret, nom_stats) = grid_ret, nom_ret
     per_head = None
@@ -665,7 +723,7 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
                "head": int(chosen[i]),
                "nominal": {"mean": _num(nom_ret[i].mean()), "std": _num(nom_ret[i].std()), "episodes": episodes}}
         if value:
-            row["value_bias"] = summarize_value(nom_stats[i], gamma, ev.episode_length, loaded.config.algo)
+            row["value_bias"] = summarize_value(nom_stats[i], gamma, episode_length_used, loaded.config.algo)
         if s is not None:
             row.update({
                 "worst": _num(s["worst"][i]),
@@ -692,8 +750,9 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
                 "high": np.asarray(uset.high).tolist(), "reference": ref.tolist()},
         "eval": {"grid": None if nominal_only else grid, "episodes": episodes, "seed": seed, "chunk": chunk_used,
                  "runs_per_program": len(loaded.runs) * H, "auto_eval": auto_eval if loaded.config.algo == "auto" else None,
-                 "device": str(jax.devices()[0]),
-                 "episode_length": ev.episode_length, "points": int(points.shape[0]),
+                 "engine": engine, "physics": C_PHYSICS if c_engine else MJX_PHYSICS.format(**_solver(env)),
+                 "device": "cpu (MuJoCo C); policy on " + str(jax.devices()[0]) if c_engine else str(jax.devices()[0]),
+                 "episode_length": episode_length_used, "points": int(points.shape[0]),
                  "compile_cache": compile_cache.stats(),
                  "protocol": "R_k = mean return over episodes at grid point k; worst = min_k R_k; average = mean_k R_k; "
                              "deterministic policy; episode e uses reset key split(key(seed), episodes)[e] at every point",
@@ -705,11 +764,80 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
         "runs": out_runs,
         "wall_s": round(time.time() - t0, 2),
     }
+    if arrays is not None:
+        arrays.update(grid=np.asarray(grid_ret), nominal=np.asarray(nom_ret))
     if write:
         rf = RunFolder(folder)
-        write_text_atomic(rf.eval_csv, _csv_text(result, grid_ret, nom_ret))
-        write_json_atomic(rf.eval_json, result)
+        write_text_atomic(rf.eval_csv_of(engine), _csv_text(result, grid_ret, nom_ret))
+        write_json_atomic(rf.eval_json_of(engine), result)
     return result
+
+
+C_PHYSICS = "MuJoCo C through Gymnasium's <Env>-v4 (float64, the XML's solver settings)"
+MJX_PHYSICS = "MJX (float32, {iterations} solver / {ls_iterations} line-search iterations)"
+
+
+def _solver(env) -> dict:
+    opt = getattr(getattr(env, "sys", None), "opt", None)
+    return {"iterations": getattr(opt, "iterations", "no"), "ls_iterations": getattr(opt, "ls_iterations", "no")}
+
+
+def c_grid_and_reference(trainer, env, actor, head, *, points_per_dim: int, episodes: int, seed: int,
+                         nominal_only: bool = False, episode_length: Optional[int] = None,
+                         chunk_size: Optional[int] = None, progress: bool = False, desc: str = "mujoco"):
+    """:func:`grid_and_reference` on MuJoCo C (:func:`expectjax.cross_engine.c_returns`): the
+    same slots (points x episodes, the reference last), the same initial states, one jitted call
+    of every stacked actor per step. Returns ``(points, grid (P, K, E), reference (P, E), chunk)``."""
+    from expectjax import cross_engine
+
+    uset = env.uset
+    D = _set_dim(uset)
+    ref = np.asarray(uset.reference, np.float32).reshape(1, D)
+    points = ref[:0] if nominal_only or D == 0 else np.asarray(uset.grid(points_per_dim), np.float32).reshape(-1, D)
+    P = int(np.shape(head)[0])
+    T = int(env.episode_length if episode_length is None else episode_length)
+    n = (points.shape[0] + 1) * episodes
+    chunk = int(chunk_size) if chunk_size is not None else max(1, min(n, cross_engine.DEFAULT_CHUNK // P))
+    returns = cross_engine.c_returns(cross_engine.run_policy(trainer, actor, head), cross_engine.c_engine(env),
+                                     np.concatenate([points, ref], axis=0), episodes, seed, max_steps=T, n_policies=P,
+                                     chunk=chunk, progress=progress, desc=desc)
+    return points, returns[:, :-1], returns[:, -1], chunk
+
+
+def compare_engines(res_m: dict, res_c: dict, arrays_m: dict, arrays_c: dict) -> dict:
+    """eval_engines.json: per run, MJX and MuJoCo C side by side (nominal mean, worst, average,
+    per-point means) with their differences (C - MJX), and the per-episode return differences
+    of the same episodes (same initial states) at the reference and over the grid."""
+    from expectjax.cross_engine import episode_differences
+
+    runs = []
+    for i, (m, c) in enumerate(zip(res_m["runs"], res_c["runs"])):
+        diff = lambda a, b: None if a is None or b is None else _num(b - a)  # noqa: E731
+        row = {"index": m["index"], "seed": m["seed"], "alpha": m["alpha"], "name": m["name"],
+               "head": {"mjx": m["head"], "mujoco": c["head"]},
+               "nominal": {"mjx": m["nominal"]["mean"], "mujoco": c["nominal"]["mean"],
+                           "difference": diff(m["nominal"]["mean"], c["nominal"]["mean"])}}
+        same_head = m["head"] == c["head"]
+        if same_head:
+            row["nominal"]["episodes"] = episode_differences(arrays_m["nominal"][i], arrays_c["nominal"][i])
+        for key in ("worst", "average"):
+            row[key] = {"mjx": m[key], "mujoco": c[key], "difference": diff(m[key], c[key])}
+        if m["per_point_mean"] is not None:
+            row["worst_point"] = {"mjx": m["worst_point"], "mujoco": c["worst_point"]}
+            row["per_point_mean"] = {"mjx": m["per_point_mean"], "mujoco": c["per_point_mean"],
+                                     "difference": [diff(a, b) for a, b in zip(m["per_point_mean"], c["per_point_mean"])]}
+            if same_head:
+                row["grid_episodes"] = episode_differences(arrays_m["grid"][i], arrays_c["grid"][i])
+        runs.append(row)
+    return {"run_folder": res_m["run_folder"], "env": res_m["env"], "algo": res_m["algo"], "points": res_m["points"],
+            "set": res_m["set"],
+            "eval": {k: res_m["eval"][k] for k in ("grid", "episodes", "seed", "episode_length", "points")},
+            "physics": {"mjx": res_m["eval"]["physics"], "mujoco": res_c["eval"]["physics"]},
+            "protocol": "the same deterministic policies and episodes on both engines: episode e starts from the "
+                        "engine's reset state of key split(key(seed), episodes)[e] on both; difference = MuJoCo C - "
+                        "MJX; episodes: per-episode differences of the reported head (where both engines report "
+                        "the same head)",
+            "runs": runs}
 
 
 def _best_heads(grid_ret, nom_ret, R: int, H: int, nominal_only: bool, arms):
@@ -776,7 +904,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     compile_cache.enable()
     res = evaluate_run_folder(a.run, a.grid, a.episodes, seed=a.seed, chunk=a.chunk, episode_length=a.episode_length,
                               memory_mb=a.memory_mb, nominal_only=a.nominal_only, progress=a.progress,
-                              auto_eval=a.auto_eval)
+                              auto_eval=a.auto_eval, engine=a.engine)
+    rf = RunFolder(a.run)
+    if a.engine == "both":
+        for r in res["comparison"]["runs"]:
+            msg = f"{r['name']}: nominal mjx {_fmt(r['nominal']['mjx'])} mujoco {_fmt(r['nominal']['mujoco'])}"
+            for key in ("worst", "average"):
+                if r[key]["mjx"] is not None:
+                    msg += f", {key} mjx {_fmt(r[key]['mjx'])} mujoco {_fmt(r[key]['mujoco'])}"
+            print(msg)
+        print(f"wrote {rf.eval_json}, {rf.eval_json_of('mujoco').name}, {rf.eval_engines_json.name} and the csv files "
+              f"({res['comparison']['wall_s']} s)", file=sys.stderr)
+        return 0
     for r in res["runs"]:
         msg = f"{r['name']}: nominal {r['nominal']['mean']:.2f}"
         if r["worst"] is not None:
@@ -785,9 +924,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             msg += " (best head " + str(r["head"]) + " of " + ", ".join(
                 f"{h['head']}: {h['average'] if h['average'] is not None else h['nominal']:.2f}" for h in r["heads"]) + ")"
         print(msg)
-    print(f"wrote {RunFolder(a.run).eval_json} and eval.csv ({res['wall_s']} s)", file=sys.stderr)
+    print(f"wrote {rf.eval_json_of(a.engine)} and {rf.eval_csv_of(a.engine).name} ({res['wall_s']} s)", file=sys.stderr)
     return 0
 
+
+def _fmt(x) -> str:
+    return "nan" if x is None else f"{x:.2f}"
 
 if __name__ == "__main__":
     sys.exit(main())

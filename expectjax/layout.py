@@ -11,6 +11,8 @@
     params/run{i}_{name}.msgpack   final actor, critic and policy head of run i (flax msgpack)
     summary.json         wall time, steps/s, final returns
     eval.json, eval.csv  eval=true or ``python -m expectjax.evaluate``
+    eval_mujoco.json, eval_mujoco.csv   ``python -m expectjax.evaluate engine=mujoco`` (C MuJoCo)
+    eval_engines.json    ``engine=both``: MJX and C MuJoCo side by side
 """
 
 from __future__ import annotations
@@ -74,6 +76,17 @@ class RunFolder:
     @property
     def eval_csv(self) -> Path:
         return self.path / "eval.csv"
+
+    def eval_json_of(self, engine: str) -> Path:
+        """The evaluation file of ``engine`` (``"mjx"``: eval.json; ``"mujoco"``: eval_mujoco.json)."""
+        return self.eval_json if engine == "mjx" else self.path / f"eval_{engine}.json"
+
+    def eval_csv_of(self, engine: str) -> Path:
+        return self.eval_csv if engine == "mjx" else self.path / f"eval_{engine}.csv"
+
+    @property
+    def eval_engines_json(self) -> Path:
+        return self.path / "eval_engines.json"
 
     def is_run_folder(self) -> bool:
         """Whether the folder holds a run (its config.json)."""

@@ -204,6 +204,22 @@ class UncertaintySet:
                 updates[GEOM_FRICTION] = fr.at[rows, 0].set(value.astype(fr.dtype))
         return sys.replace(**updates)
 
+    def apply_mujoco(self, model: Any, omega) -> Any:
+        """Writes omega's values into a MuJoCo C ``mujoco.MjModel`` in place (what M2TD3 and
+        Gymnasium users do: ``model.body_mass[i] = x``, ``model.geom_friction[i, 0] = x``), the
+        same fields and indices :meth:`apply` writes into an ``mjx.Model``; derived constants
+        (``body_subtreemass``, ...) stay at their compiled values, as in MJX. Returns ``model``.
+        """
+        omega = np.asarray(omega, np.float64).reshape(-1)
+        if omega.shape != (self.dim,):
+            raise ValueError(f"{self.name}: omega must have shape ({self.dim},), got {omega.shape}")
+        for value, p in zip(omega, self.params):
+            if p.field == BODY_MASS:
+                model.body_mass[p.index] = value
+            else:
+                model.geom_friction[slice(None) if p.index == ALL_GEOMS else p.index, 0] = value
+        return model
+
     @property
     def fields(self) -> tuple[str, ...]:
         """The model fields ``apply`` writes, e.g. ``("geom_friction", "body_mass")``."""
