@@ -67,7 +67,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from expectjax import compile_cache
-from expectjax.cross_engine import ENGINES
 from expectjax.envs.robust import UncertaintySetLike
 from expectjax.errors import EvalError
 from expectjax.io import write_json_atomic, write_text_atomic
@@ -99,6 +98,7 @@ __all__ = [
 ]
 
 AUTO_EVAL = ("best_return", "best_weight")
+ENGINES = ("mjx", "mujoco", "both")  # engine=: the physics the policies are evaluated on
 CPU_MEMORY_BYTES = 1 << 30  # default budget of the live slot data on a CPU (or a device without stats)
 DEVICE_MEMORY_FRACTION = 0.25  # on an accelerator: this fraction of its memory (replay buffers may live there)
 SLOT_BYTES_FACTOR = 8  # estimated peak bytes of one slot / bytes of its carried env state
@@ -540,7 +540,7 @@ def validate_args(a: EvalArgs) -> None:
 
 def check_c_engine(env_name, engine: str) -> None:
     """engine=mujoco / both needs an env with a Gymnasium v4 counterpart (not the toy)."""
-    from expectjax.cross_engine import GYM_IDS
+    from expectjax.mujoco_c import GYM_IDS
     from expectjax.envs.robust import UnknownNameError, uncertainty_set
 
     try:
@@ -785,10 +785,10 @@ def _solver(env) -> dict:
 def c_grid_and_reference(trainer, env, actor, head, *, points_per_dim: int, episodes: int, seed: int,
                          nominal_only: bool = False, episode_length: Optional[int] = None,
                          chunk_size: Optional[int] = None, progress: bool = False, desc: str = "mujoco"):
-    """:func:`grid_and_reference` on MuJoCo C (:func:`expectjax.cross_engine.c_returns`): the
+    """:func:`grid_and_reference` on MuJoCo C (:func:`expectjax.mujoco_c.c_returns`): the
     same slots (points x episodes, the reference last), the same initial states, one jitted call
     of every stacked actor per step. Returns ``(points, grid (P, K, E), reference (P, E), chunk)``."""
-    from expectjax import cross_engine
+    from expectjax import mujoco_c
 
     uset = env.uset
     D = _set_dim(uset)
@@ -797,8 +797,8 @@ def c_grid_and_reference(trainer, env, actor, head, *, points_per_dim: int, epis
     P = int(np.shape(head)[0])
     T = int(env.episode_length if episode_length is None else episode_length)
     n = (points.shape[0] + 1) * episodes
-    chunk = int(chunk_size) if chunk_size is not None else max(1, min(n, cross_engine.DEFAULT_CHUNK // P))
-    returns = cross_engine.c_returns(cross_engine.run_policy(trainer, actor, head), cross_engine.c_engine(env),
+    chunk = int(chunk_size) if chunk_size is not None else max(1, min(n, mujoco_c.DEFAULT_CHUNK // P))
+    returns = mujoco_c.c_returns(mujoco_c.run_policy(trainer, actor, head), mujoco_c.c_engine(env),
                                      np.concatenate([points, ref], axis=0), episodes, seed, max_steps=T, n_policies=P,
                                      chunk=chunk, progress=progress, desc=desc)
     return points, returns[:, :-1], returns[:, -1], chunk
@@ -808,7 +808,7 @@ def compare_engines(res_m: dict, res_c: dict, arrays_m: dict, arrays_c: dict) ->
     """eval_engines.json: per run, MJX and MuJoCo C side by side (nominal mean, worst, average,
     per-point means) with their differences (C - MJX), and the per-episode return differences
     of the same episodes (same initial states) at the reference and over the grid."""
-    from expectjax.cross_engine import episode_differences
+    from expectjax.mujoco_c import episode_differences
 
     runs = []
     for i, (m, c) in enumerate(zip(res_m["runs"], res_c["runs"])):

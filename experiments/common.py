@@ -61,6 +61,7 @@ class TableArgs:
     episodes: int = 30
     episode_length: Optional[int] = None
     seed: int = 0
+    engine: str = "mjx"  # evaluation physics: mjx | mujoco (Gymnasium's C MuJoCo) | both (a MuJoCo C row under ours)
     out: str = ""
     progress: bool = True
     dry_run: bool = False
@@ -100,6 +101,10 @@ def parse_args(argv: Sequence[str], schema) -> tuple[Any, list[str]]:
             raise ArgError(f"{key} must be >= {low}")
     if getattr(args, "steps", None) is not None and args.steps < 1:
         raise ArgError("steps must be >= 1")
+    from expectjax.evaluate import ENGINES
+
+    if getattr(args, "engine", "mjx") not in ENGINES:
+        raise ArgError(f"engine={args.engine!r} is not known; accepted: {', '.join(ENGINES)}")
     return args, extra
 
 
@@ -199,12 +204,16 @@ def _same_settings(folder: Path, env: str, m: Method, steps: int, seeds: int, al
 
 
 def evaluate(folder: Path, *, grid: int, episodes: int, seed: int, episode_length: Optional[int],
-             nominal_only: bool, progress: bool = True) -> dict:
-    """eval.json of ``folder``, computed unless present with the same evaluation settings."""
+             nominal_only: bool, progress: bool = True, engine: str = "mjx") -> dict:
+    """eval.json of ``folder`` (engine=mujoco: eval_mujoco.json; both: ``{"mjx": ..., "mujoco": ...}``),
+    computed unless present with the same evaluation settings."""
     from expectjax.evaluate import evaluate_run_folder
 
+    if engine == "both":
+        return {e: evaluate(folder, grid=grid, episodes=episodes, seed=seed, episode_length=episode_length,
+                            nominal_only=nominal_only, progress=progress, engine=e) for e in ("mjx", "mujoco")}
     rf = RunFolder(folder)
-    p = rf.eval_json
+    p = rf.eval_json_of(engine)
     if p.is_file() and rf.summary.stat().st_mtime <= p.stat().st_mtime:
         ev = json.loads(p.read_text())
         e = ev["eval"]
@@ -216,7 +225,7 @@ def evaluate(folder: Path, *, grid: int, episodes: int, seed: int, episode_lengt
             return ev
     log(f"evaluating {folder}")
     return evaluate_run_folder(folder, grid, episodes, seed=seed, episode_length=episode_length,
-                               nominal_only=nominal_only, progress=progress)
+                               nominal_only=nominal_only, progress=progress, engine=engine)
 
 
 def log(msg: str) -> None:
@@ -426,6 +435,7 @@ def run_table(*, name: str, title: str, args, extra: Sequence[str], methods: Seq
     fig_dir = out / "figures"
     t0 = time.time()
     stats, evals, steps_used, figures = {}, {}, {}, []
+    stats_c = {}  # engine=both: the MuJoCo C evaluation's stats, one more row per env
     for env in args.envs:
         steps = steps_of(env)
         steps_used[env] = steps
@@ -436,10 +446,14 @@ def run_table(*, name: str, title: str, args, extra: Sequence[str], methods: Seq
                                    progress=args.progress, dry_run=args.dry_run)
         if args.dry_run:
             continue
-        stats[env], evals[env] = {}, {}
+        stats[env], evals[env], stats_c[env] = {}, {}, {}
         for m in methods:
             ev = evaluate(folders[m.key], grid=args.grid, episodes=args.episodes, seed=args.seed,
-                          episode_length=args.episode_length, nominal_only=nominal_only, progress=args.progress)
+                          episode_length=args.episode_length, nominal_only=nominal_only, progress=args.progress,
+                          engine=args.engine)
+            if args.engine == "both":
+                stats_c[env][m.key] = aggregate(ev["mujoco"], metrics, m.sweep)
+                ev = ev["mjx"]
             evals[env][m.key] = ev
             stats[env][m.key] = aggregate(ev, metrics, m.sweep)
         labels = {m.key: m.label for m in methods}
@@ -467,9 +481,15 @@ def run_table(*, name: str, title: str, args, extra: Sequence[str], methods: Seq
     for env in args.envs:
         unit = paper.scale(env)
         row_label = paper.PAPER_ROW.get(env, env)
-        ours = [f"**{row_label}** (ours)"]
+        engine_note = {"mjx": "", "mujoco": ", MuJoCo C", "both": ", MJX"}[args.engine]
+        ours = [f"**{row_label}** (ours{engine_note})"]
         theirs = [f"{row_label} (paper)"]
+        c_row = [f"{row_label} (ours, MuJoCo C)"]
         for _, key, metric in columns:
+            if args.engine == "both":
+                c = stats_c[env].get(key, {}).get("cells", {}).get(metric)
+                txt = "-" if c is None or key in quoted else fmt(c["mean"], c["se"], unit, c["n"])
+                c_row.append(txt + (f" (α={c['alpha']:g})" if c is not None and c.get("alpha") is not None else ""))
             pcell = paper_table.get(env, {}).get(paper_methods.get(key, key))
             if isinstance(pcell, dict):
                 pcell = pcell.get("mean" if metric == "average" else metric)
@@ -484,7 +504,7 @@ def run_table(*, name: str, title: str, args, extra: Sequence[str], methods: Seq
             else:
                 ours.append("not run")
             theirs.append(fmt_paper(pcell))
-        rows += [ours, theirs]
+        rows += [ours, c_row, theirs] if args.engine == "both" else [ours, theirs]
 
     sweep_methods = [m for m in methods if m.sweep]
     alpha_keys = sorted({a for env in args.envs for m in sweep_methods for a in stats[env][m.key].get("per_alpha", {})},
@@ -507,7 +527,10 @@ def run_table(*, name: str, title: str, args, extra: Sequence[str], methods: Seq
           budget_note(args, protocol_steps, steps_used, nominal_only),
           f"Evaluation: grid={args.grid} points per dimension, {args.episodes} episodes per point, "
           f"deterministic policy, eval seed {args.seed}" + (
-              f", episodes capped at {args.episode_length} steps" if args.episode_length else "") + ".", "",
+              f", episodes capped at {args.episode_length} steps" if args.episode_length else "") + ". Physics: " + {
+              "mjx": "MJX (the training engine)", "mujoco": "MuJoCo C through Gymnasium's v4 envs (float64, the "
+              "XML's solver settings)", "both": "MJX, and MuJoCo C (Gymnasium's v4 envs) on the row below"}[args.engine]
+          + " (docs/evaluation.md).", "",
           md_table(header, rows), ""]
     if alpha_rows:
         md += ["## Every expectile", "", md_table(alpha_header, alpha_rows), ""]
@@ -524,7 +547,8 @@ def run_table(*, name: str, title: str, args, extra: Sequence[str], methods: Seq
     md += [f"Wall time {time.time() - t0:.0f} s."]
     write_text_atomic(out / f"{name}.md", "\n".join(md) + "\n")
     result = {"table": name, "args": dataclasses.asdict(args), "run_overrides": list(extra), "steps": steps_used,
-              "stats": stats, "paper": {e: paper_table.get(e) for e in args.envs},
+              "stats": stats, **({"stats_mujoco": stats_c} if args.engine == "both" else {}),
+              "paper": {e: paper_table.get(e) for e in args.envs},
               "figures": [str(p) for p in figures]}
     write_json_atomic(out / f"{name}.json", result)
     log(f"wrote {out / (name + '.md')}, {out / (name + '.json')} and {len(figures)} figure(s)")

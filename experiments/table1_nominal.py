@@ -7,7 +7,8 @@ one critic, ExpectRL (best expectile of {0.2, 0.3, 0.4, 0.5}) and AutoExpectRL.
 
 Keys: envs= (subset of ant, halfcheetah, hopper, walker2d, humanoidstandup; pointmass for the
 toy), steps= (default 3M), seeds=, alphas=, algos= (subset of td3, td3_single, expectrl, auto),
-episodes= (30), episode_length=, seed=, out=, progress=, dry_run=, grid= (accepted for a
+episodes= (30), episode_length=, seed=, engine= (mjx | mujoco | both:
+evaluation physics, docs/evaluation.md), out=, progress=, dry_run=, grid= (accepted for a
 uniform interface, unused: nominal evaluation only) and run.KEY=VALUE trainer overrides.
 Writes OUT/table1.md, OUT/table1.json, OUT/figures/*.png.
 """

@@ -8,7 +8,8 @@ on the robust benchmark's grid (average over the grid and worst case).
 Keys: envs= (subset of the 15 sets; pointmass for the toy), steps= (default: 2M / 4M / 5M for
 1-D / 2-D / 3-D sets), seeds=, alphas= (ExpectRL sweep; the best alpha per column is reported),
 algos= (subset of td3, expectrl, auto), grid=, episodes=, episode_length= (cap, smoke tests
-only), seed= (evaluation key), out=, progress=, dry_run= (print the training commands), and
+only), seed= (evaluation key), engine= (mjx | mujoco |
+both: evaluation physics, docs/evaluation.md), out=, progress=, dry_run= (print the training commands), and
 run.KEY=VALUE overrides passed to ``python -m expectjax.run``. Writes OUT/table2.md,
 OUT/table2.json, OUT/figures/*.png and the training folders OUT/runs/<env>/<method>/.
 """

@@ -11,7 +11,8 @@ another. The paper has no SAC numbers: the table has no paper row.
 
 Keys: envs= (subset of ant, halfcheetah, hopper, walker2d, humanoidstandup; pointmass for the
 toy), budget= (full | reduced), steps= and seeds= (override the budget's), alphas=, algos=
-(subset of sac, sac_single, expectsac), episodes= (30), episode_length=, seed=, out=,
+(subset of sac, sac_single, expectsac), episodes= (30), episode_length=, seed=,
+engine= (mjx | mujoco | both: evaluation physics, docs/evaluation.md), out=,
 progress=, dry_run=, grid= (accepted for a uniform interface, unused: nominal evaluation only)
 and run.KEY=VALUE trainer overrides. Writes OUT/table_sac.md, OUT/table_sac.json,
 OUT/figures/*.png.

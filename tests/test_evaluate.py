@@ -256,6 +256,8 @@ def test_cli_writes_eval_json_and_csv(toy_folder):
     ["run={folder}", "grid=ten"],
     ["grid=3"],
     ["run={empty}"],
+    ["run={folder}", "engine=bullet"],
+    ["run={folder}", "engine=mujoco"],  # the toy has no C MuJoCo model
 ])
 def test_cli_bad_input_exits_2_writing_nothing(bad, toy_folder, tmp_path, capsys):
     folder = tmp_path / "copy"
@@ -268,6 +270,17 @@ def test_cli_bad_input_exits_2_writing_nothing(bad, toy_folder, tmp_path, capsys
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("expectjax.evaluate: error:")
     assert sorted(p.name for p in folder.rglob("*")) == before
+
+
+def test_cli_engine_errors_name_the_accepted_values(toy_folder, capsys):
+    """engine=: an unknown value lists the accepted ones; mujoco / both on the toy (no Gymnasium
+    counterpart) names the envs that have one."""
+    assert evaluate.main([f"run={toy_folder}", "engine=bullet"]) == 2
+    assert capsys.readouterr().err.strip().endswith("engine='bullet' is not known; accepted: mjx, mujoco, both")
+    for engine in ("mujoco", "both"):
+        assert evaluate.main([f"run={toy_folder}", f"engine={engine}"]) == 2
+        err = capsys.readouterr().err
+        assert f"engine={engine} needs a MuJoCo env" in err and "hopper" in err and "'pointmass'" in err
 
 
 def test_cli_exit_code_through_python_m():

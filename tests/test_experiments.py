@@ -87,7 +87,7 @@ def test_dry_run_prints_the_protocol_commands(capsys):
 
 
 @pytest.mark.parametrize("argv", [["envs=nowhere"], ["seeds=0"], ["grid=1"], ["colour=red"], ["run.env=hopper"],
-                                  ["algos=m2td3"]])
+                                  ["algos=m2td3"], ["engine=bullet"]])
 def test_scripts_refuse_bad_arguments(argv, capsys):
     from experiments import common, table2_robust
 
