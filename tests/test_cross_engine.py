@@ -129,3 +129,16 @@ def test_evaluate_engine_mujoco_writes_eval_mujoco_json(policy, tmp_path):
     at_low = cross_engine.mujoco_returns(fn, comp.env, 2, SEED, omega=[0.1], max_steps=30)
     assert r0["per_point_mean"][0] == pytest.approx(at_low.mean(), rel=1e-6)
     assert r0["worst"] == pytest.approx(min(r0["per_point_mean"]))
+
+
+def test_mjx_returns_are_the_evaluation_returns_of_the_same_actor(toy_td3):
+    """mjx_returns with the engine's own actor as a plain JAX function gives the per-episode
+    returns the MJX evaluation reports (same reset keys, same action scaling), on the toy env."""
+    comp = toy_td3
+    actor = jax.tree_util.tree_map(lambda x: x[0], jax.vmap(comp.trainer.policy_params)(comp.start([0])))
+    ev = evaluate.make_evaluator(comp.env, evaluate.policy_fn(comp.trainer), 20)
+    want = evaluate.evaluate_nominal(ev, actor, 0, episodes=3, key=jax.random.key(SEED)).returns
+    fn = jax.vmap(lambda o: comp.trainer.act(actor, o, 0))
+    got = cross_engine.mjx_returns(fn, comp.env, 3, SEED, max_steps=20)
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+    assert np.ptp(got) > 0  # three different episodes
