@@ -1,71 +1,47 @@
 """The same policy on MJX and on Gymnasium's C MuJoCo (expectjax.cross_engine, engine=mujoco).
 
-Cheap by construction: the MJX side steps the session's compiled hopper3 (tests/envs_fixtures.py,
-also compiled by tests/test_envs.py) in a Python loop, the policy is the initial actor of the
-suite's small hopper1 trainer (tests/conftest.py, hidden [8]), and the C side is Gymnasium's
-Hopper-v4. No MJX rollout program is compiled here.
+Cheap by construction: no MJX program of a MuJoCo env is compiled here (the per-step and
+full-episode agreement of a hopper policy on both engines is in tests/test_envs.py, on its
+compiled hopper3); the policies are initial actors of the suite's small hopper1 trainer
+(hidden [8]) and the C side is Gymnasium's Hopper-v4; the MJX side of mjx_returns is checked
+on the toy env.
 """
 
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import HOPPER1_RUNS
-from envs_fixtures import compiled
+from conftest import HOPPER1_DR, HOPPER1_RUNS
+from expectjax import config as config_lib
 from expectjax import cross_engine, envs, evaluate
-from expectjax.mujoco_c import CEngine, initial_states
-from test_envs import TOL, xml_omega
+from expectjax.mujoco_c import CEngine
+from expectjax.train import make_train
 
 pytestmark = pytest.mark.slow
 
-# hopper3 points, (floor friction, torso mass, thigh mass): the XML's own values (the base env
-# hopper, = hopper1 at its reference), and a light torso on a slippery floor.
-OMEGAS = {"xml": tuple(xml_omega("hopper3").tolist()), "light_torso": (0.4, 3.0, 3.93)}
-EPISODES, SEED, CAP = 2, 5, 200
-RETURN_RTOL = 1e-3  # full-episode returns; measured (2-core CPU): see test_episode_returns_agree
+SEED = 5
 
 
 @pytest.fixture(scope="module")
-def policy(hopper1_expectrl_dr):
-    """The initial actor of run 0 of the small hopper1 trainer, as obs (E, 11) -> action (E, 3) in
-    [-1, 1] (jitted), with its (trainer, stacked actors, heads)."""
-    comp = hopper1_expectrl_dr
-    st = comp.start(*HOPPER1_RUNS)
-    actor = jax.device_get(jax.vmap(comp.trainer.policy_params)(st))
-    head = np.asarray(jax.vmap(comp.trainer.policy_head)(st), np.int32)
-    a0 = jax.tree_util.tree_map(lambda x: x[0], actor)
-    fn = jax.jit(jax.vmap(lambda o: comp.trainer.act(a0, o, 0)))
-    return (lambda obs: np.asarray(fn(jnp.asarray(obs, jnp.float32)))), comp, actor, head
-
-
-def mjx_episode(ce, policy, key, omega, cap):
-    """One MJX episode through the compiled single-slot step: (obs per step, rewards, terminated)."""
-    state = ce.reset(key, ce.omega(omega))
-    obs, rew = [np.asarray(state.obs)], []
-    for _ in range(cap):
-        state = ce.step(state, jnp.asarray(policy(np.asarray(state.obs)[None])[0]))
-        obs.append(np.asarray(state.obs)), rew.append(float(state.reward))
-        if float(state.done) and not float(state.info["truncation"]):
-            return np.asarray(obs), np.asarray(rew), True
-    return np.asarray(obs), np.asarray(rew), False
-
-
-def c_episode(engine, policy, qpos, qvel, omega, cap):
-    g = engine.envs(1)[0]
-    engine.uset.apply_mujoco(g.model, omega)
-    g.set_state(qpos.astype(np.float64), qvel.astype(np.float64))
-    obs, rew = [g._get_obs()], []
-    for _ in range(cap):
-        o, r, term, _, _ = g.step(policy(np.asarray(obs[-1], np.float32)[None])[0].astype(np.float64))
-        obs.append(o), rew.append(r)
-        if term:
-            return np.asarray(obs), np.asarray(rew), True
-    return np.asarray(obs), np.asarray(rew), False
+def policy():
+    """Two initial actors (seeds 0, 1) of the suite's small hopper1 trainer (conftest.HOPPER1_DR,
+    hidden [8]; built without compiling its training program), stacked as a run folder holds
+    them, and run 0's as obs (E, 11) -> action (E, 3) in [-1, 1] (jitted)."""
+    env = envs.make("hopper1")
+    config = config_lib.make(**HOPPER1_DR)
+    trainer = make_train(config, env)
+    obs = jnp.zeros((env.observation_size,), jnp.float32)
+    actors = [trainer.actor.init(jax.random.key(s), obs) for s in HOPPER1_RUNS[0]]
+    actor = jax.tree_util.tree_map(lambda *x: np.stack([np.asarray(v) for v in x]), *actors)
+    fn = jax.jit(jax.vmap(lambda o: trainer.act(actors[0], o, 0)))
+    comp = SimpleNamespace(config=config, env=env, trainer=trainer)
+    return (lambda o: np.asarray(fn(jnp.asarray(o, jnp.float32)))), comp, actor, np.zeros(len(actors), np.int32)
 
 
 def test_apply_mujoco_writes_what_apply_writes():
@@ -82,33 +58,6 @@ def test_apply_mujoco_writes_what_apply_writes():
         if name == "hopper3":
             assert g.model.body_mass[1] == pytest.approx(9.0) and before[1] == pytest.approx(3.6651914)
             assert np.array_equal(np.flatnonzero(g.model.body_mass != before), [1, 2])
-
-
-def test_episodes_agree_per_step_and_in_return(policy):
-    """Same start (the engine's reset state), same policy, closed loop on each engine: obs and
-    reward within the env parity tolerance (tests/test_envs.py, free run) for the first 10 steps,
-    the same termination step, and full-episode returns within RETURN_RTOL; mujoco_returns (the
-    library function, its batched C loop) gives the C episodes' returns."""
-    fn, _, _, _ = policy
-    ce = compiled("hopper3")
-    engine = CEngine(ce.env)
-    keys = jax.random.split(jax.random.key(SEED), EPISODES)
-    qpos, qvel = initial_states(ce.env, keys)
-    measured = {}
-    for label, omega in OMEGAS.items():
-        c_ret = cross_engine.mujoco_returns(fn, engine, EPISODES, SEED, omega=omega, max_steps=CAP)
-        for e in range(EPISODES):
-            m_obs, m_rew, m_term = mjx_episode(ce, fn, keys[e], omega, CAP)
-            np.testing.assert_array_equal(m_obs[0], np.asarray(ce.reset(keys[e], ce.omega(omega)).obs))
-            g_obs, g_rew, g_term = c_episode(engine, fn, qpos[e], qvel[e], omega, CAP)
-            n = min(10, len(m_rew), len(g_rew))
-            rel = lambda x, r: np.max(np.abs(x - r) / np.maximum(1.0, np.abs(r)))  # noqa: E731
-            assert max(rel(m_obs[:n + 1], g_obs[:n + 1]), rel(m_rew[:n], g_rew[:n])) <= TOL["free"]["hopper"]
-            assert (len(m_rew), m_term) == (len(g_rew), g_term)
-            assert c_ret[e] == pytest.approx(g_rew.sum(), rel=1e-6)  # float32 policy: batch of E vs 1
-            measured[label, e] = (m_rew.sum(), g_rew.sum(), len(m_rew))
-            assert m_rew.sum() == pytest.approx(g_rew.sum(), rel=RETURN_RTOL)
-    print("\n(mjx return, c return, steps):", {k: tuple(round(float(x), 5) for x in v) for k, v in measured.items()})
 
 
 def test_evaluate_engine_mujoco_writes_eval_mujoco_json(policy, tmp_path):

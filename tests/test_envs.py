@@ -22,8 +22,9 @@ import numpy as np
 import pytest
 
 from envs_fixtures import GYM_IDS, OPTIMISED, UNDER_TEST, compiled, make_gym
-from expectjax import envs
+from expectjax import cross_engine, envs
 from expectjax.envs.locomotion import load_mj_model
+from expectjax.mujoco_c import CEngine, initial_states
 
 BASES = tuple(GYM_IDS)
 N_STEPS = 10          # env steps compared per scenario
@@ -409,3 +410,72 @@ def test_mujoco_mjx_version_pairs():
         check_versions("4.1.0", "3.17.0")
     with pytest.raises(ImportError, match="mujoco<4.1"):
         check_versions("4.1.0rc1", "3.16.0")
+
+
+# --- the cross-engine evaluation's building blocks (expectjax.mujoco_c) on the compiled hopper3
+# hopper3 points, (floor friction, torso mass, thigh mass): the XML's own values (the base env
+# hopper, = hopper1 at its reference), and a light torso on a slippery floor.
+CROSS_OMEGAS = {"xml": tuple(xml_omega("hopper3").tolist()), "light_torso": (0.4, 3.0, 3.93)}
+CROSS_EPISODES, CROSS_SEED, CROSS_CAP = 2, 5, 200
+RETURN_RTOL = 1e-3  # full-episode returns, MJX vs C; measured 2e-5 (docs/evaluation.md)
+
+
+def random_policy():
+    """A random-init tanh MLP 11 -> 8 -> 3 (jitted, numpy in and out): actions in [-1, 1]."""
+    k1, k2 = jax.random.split(jax.random.key(3))
+    w1, w2 = jax.random.normal(k1, (11, 8)) / np.sqrt(11), jax.random.normal(k2, (8, 3)) / np.sqrt(8)
+    fn = jax.jit(lambda o: jnp.tanh(jnp.tanh(o @ w1) @ w2))
+    return lambda o: np.asarray(fn(jnp.asarray(o, jnp.float32)))
+
+
+def mjx_episode(ce, policy, key, omega, cap):
+    """One MJX episode through the compiled single-slot step: (obs per step, rewards, terminated)."""
+    state = ce.reset(key, ce.omega(omega))
+    obs, rew = [np.asarray(state.obs)], []
+    for _ in range(cap):
+        state = ce.step(state, jnp.asarray(policy(np.asarray(state.obs)[None])[0]))
+        obs.append(np.asarray(state.obs)), rew.append(float(state.reward))
+        if float(state.done) and not float(state.info["truncation"]):
+            return np.asarray(obs), np.asarray(rew), True
+    return np.asarray(obs), np.asarray(rew), False
+
+
+def c_episode(engine, policy, qpos, qvel, omega, cap):
+    g = engine.envs(1)[0]
+    engine.uset.apply_mujoco(g.model, omega)
+    g.set_state(qpos.astype(np.float64), qvel.astype(np.float64))
+    obs, rew = [g._get_obs()], []
+    for _ in range(cap):
+        o, r, term, _, _ = g.step(policy(np.asarray(obs[-1], np.float32)[None])[0].astype(np.float64))
+        obs.append(o), rew.append(r)
+        if term:
+            return np.asarray(obs), np.asarray(rew), True
+    return np.asarray(obs), np.asarray(rew), False
+
+
+def test_cross_engine_episodes_agree_per_step_and_in_return():
+    """A policy on MJX and on C MuJoCo (the cross-engine evaluation, docs/evaluation.md): same
+    start (the engine's reset state, written into Gymnasium by set_state), closed loop on each
+    engine: obs and reward within the free-run parity tolerance TOL for the first 10 steps,
+    the same termination step, and full-episode returns within RETURN_RTOL; mujoco_returns (the
+    library function, its batched C loop) gives the C episodes' returns."""
+    fn = random_policy()
+    ce = compiled("hopper3")
+    engine = CEngine(ce.env)
+    keys = jax.random.split(jax.random.key(CROSS_SEED), CROSS_EPISODES)
+    qpos, qvel = initial_states(ce.env, keys)
+    measured = {}
+    for label, omega in CROSS_OMEGAS.items():
+        c_ret = cross_engine.mujoco_returns(fn, engine, CROSS_EPISODES, CROSS_SEED, omega=omega, max_steps=CROSS_CAP)
+        for e in range(CROSS_EPISODES):
+            m_obs, m_rew, m_term = mjx_episode(ce, fn, keys[e], omega, CROSS_CAP)
+            np.testing.assert_array_equal(m_obs[0], np.asarray(ce.reset(keys[e], ce.omega(omega)).obs))
+            g_obs, g_rew, g_term = c_episode(engine, fn, qpos[e], qvel[e], omega, CROSS_CAP)
+            n = min(10, len(m_rew), len(g_rew))
+            rel = lambda x, r: np.max(np.abs(x - r) / np.maximum(1.0, np.abs(r)))  # noqa: E731
+            assert max(rel(m_obs[:n + 1], g_obs[:n + 1]), rel(m_rew[:n], g_rew[:n])) <= TOL["free"]["hopper"]
+            assert (len(m_rew), m_term) == (len(g_rew), g_term)
+            assert c_ret[e] == pytest.approx(g_rew.sum(), rel=1e-6)  # float32 policy: batch of E vs 1
+            measured[label, e] = (m_rew.sum(), g_rew.sum(), len(m_rew))
+            assert m_rew.sum() == pytest.approx(g_rew.sum(), rel=RETURN_RTOL)
+    print("\n(mjx return, c return, steps):", {k: tuple(round(float(x), 5) for x in v) for k, v in measured.items()})
