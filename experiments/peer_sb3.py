@@ -1,0 +1,572 @@
+"""Peer comparison with Stable-Baselines3: the same algorithm, the same settings, two engines.
+
+The paper's baselines ran on Stable-Baselines3 (PyTorch, float32 networks) and C MuJoCo
+(float64 physics) through Gymnasium. expectjax trains on MJX (float32 physics, capped solver
+iterations), with its own learner code, all seeds of a method in one vmapped program. This
+script trains TD3 (twin critics) and TD3 with one critic at ONE table of settings
+(``SETTINGS`` below), given to both sides by two translations (:func:`engine_overrides`,
+:func:`sb3_kwargs`), and compares them.
+
+Subcommands (``key=value`` arguments after the subcommand)::
+
+    # SB3 side: Gymnasium Hopper-v4 (C MuJoCo), deterministic evaluation episodes every
+    # eval_every steps on C MuJoCo. Needs the `peer` extra (torch, stable-baselines3).
+    /work/peer-venv/bin/python experiments/peer_sb3.py sb3 algos=td3,td3_single seeds=5 root=/work/peer_runs
+    # engine side: python -m expectjax.run, all seeds of one algo in one program; evaluation
+    # every eval_every steps on MJX (evals.jsonl)
+    python experiments/peer_sb3.py engine algos=td3,td3_single seeds=5 root=/work/peer_runs
+    # cross-engine scores of the final policies (engine policies on C MuJoCo, SB3 actors on
+    # MJX): needs expectjax.cross_engine (mujoco_returns, mjx_returns)
+    python experiments/peer_sb3.py cross root=/work/peer_runs
+    # statistics, figures, tables: experiments/results/peer_sb3_hopper/
+    python experiments/peer_sb3.py report root=/work/peer_runs
+    python experiments/peer_sb3.py settings      # the table and both translations
+
+What is identical by construction and what is not is listed in ``RESIDUAL_DIFFERENCES`` (and
+the results README).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+if str(REPO_ROOT) not in sys.path:
+    sys.path.insert(0, str(REPO_ROOT))
+
+RESULTS = REPO_ROOT / "experiments" / "results" / "peer_sb3_hopper"
+ALGOS = ("td3", "td3_single")  # method names: the engine's algo= values
+ENGINES = ("sb3", "expectjax")
+GYM_ENV = "Hopper-v4"
+ENGINE_ENV = "hopper"
+
+# --------------------------------------------------------------------------- the one table
+# Written once, translated for both sides below. The budget (2 shared CPU cores) sets the small
+# networks and the update-to-data ratio 1/4: see the results README.
+SETTINGS: Dict[str, Any] = dict(
+    steps=150_000,  # env steps per run
+    learning_starts=10_000,  # uniform random actions and no updates before this many steps
+    hidden=[64, 64],  # actor and each critic: ReLU MLP; actor output tanh
+    lr=1e-3,  # Adam, actor and critics (SB3's TD3 has one learning_rate for both)
+    batch_size=256,
+    buffer_size=150_000,  # >= steps: nothing is ever evicted
+    train_freq=200,  # env steps collected (one env) between update phases
+    gradient_steps=50,  # critic gradient steps per update phase (update-to-data ratio 1/4)
+    policy_delay=2,  # actor step + Polyak update after every 2nd critic step
+    tau=0.005,
+    gamma=0.99,
+    expl_noise=0.1,  # N(0, 0.1) added to the actor's action in [-1, 1], then clipped
+    target_noise=0.2,  # target policy smoothing
+    target_noise_clip=0.5,
+    init="torch",  # nn.Linear's U(+-1/sqrt(fan_in)) weights and biases (SB3's)
+    eval_every=25_000,  # evaluation during training, at these env steps (after that step's update phase)
+    eval_episodes=10,  # deterministic episodes per evaluation
+)
+
+RESIDUAL_DIFFERENCES = (
+    "physics: SB3 trains on C MuJoCo (float64, Newton solver with the XML's 100 iterations, 50 line-search "
+    "iterations); the engine trains on MJX (float32, Newton with the engine's hopper default of 8 solver and 8 "
+    "line-search iterations).",
+    "warm-up actions: SB3 adds the exploration noise to the warm-up's uniform actions too (then clips to [-1, 1]: "
+    "off_policy_algorithm._sample_action); the engine's warm-up actions are plain U(-1, 1).",
+    "random streams: the seeds name different generators (PyTorch/NumPy vs JAX), so no run is a copy of another; "
+    "initial states are Gymnasium's reset noise vs the engine's (same U(+-0.005) law).",
+    "arithmetic: PyTorch float32 on the CPU vs XLA float32 (the engine's runs of one method vmapped in one program); "
+    "same formulas (mean-squared critic loss summed over critics, Adam eps 1e-8, betas 0.9/0.999).",
+    "evaluation curves: each side's during-training evaluation runs on its own simulator (SB3 on C MuJoCo, the "
+    "engine on MJX); the cross step scores both sides' final policies on both.",
+)
+
+
+def engine_overrides(algo: str, seeds: int, out: str, s: Dict[str, Any] = SETTINGS) -> List[str]:
+    """The ``python -m expectjax.run`` arguments of the table for ``algo`` (td3 | td3_single):
+    one env slot, so an iteration is train_freq env steps then gradient_steps updates, as SB3's
+    ``train_freq=(N, "step")`` with one env."""
+    if algo not in ALGOS:
+        raise ValueError(f"algo={algo!r} is not compared here; accepted: {', '.join(ALGOS)}")
+    if s["gradient_steps"] % s["policy_delay"]:
+        raise ValueError("gradient_steps must be a multiple of policy_delay (the engine's delay cycles)")
+    if s["eval_every"] % s["train_freq"]:
+        raise ValueError("eval_every must be a multiple of train_freq")
+    return [
+        f"env={ENGINE_ENV}", f"algo={algo}", f"seeds={seeds}", "seed=0", f"steps={s['steps']}",
+        "num_envs=1", f"train_freq={s['train_freq']}", f"gradient_steps={s['gradient_steps']}",
+        f"learning_starts={s['learning_starts']}", f"batch_size={s['batch_size']}", f"buffer_size={s['buffer_size']}",
+        f"hidden={','.join(str(h) for h in s['hidden'])}", f"actor_lr={s['lr']}", f"critic_lr={s['lr']}",
+        f"tau={s['tau']}", f"gamma={s['gamma']}", f"policy_delay={s['policy_delay']}",
+        f"target_noise={s['target_noise']}", f"target_noise_clip={s['target_noise_clip']}",
+        f"expl_noise={s['expl_noise']}", f"init={s['init']}",
+        f"eval_every={s['eval_every']}", f"eval_episodes={s['eval_episodes']}", f"chunk_steps={s['eval_every']}",
+        "ckpt_every=0", "tensorboard=false", "progress=false", f"out={out}",
+    ]
+
+
+def sb3_kwargs(algo: str, s: Dict[str, Any] = SETTINGS) -> Dict[str, Any]:
+    """``stable_baselines3.TD3(...)`` keyword arguments of the table for ``algo`` (plain values:
+    the caller adds ``action_noise=NormalActionNoise(0, expl_noise)``, env, seed, device)."""
+    if algo not in ALGOS:
+        raise ValueError(f"algo={algo!r} is not compared here; accepted: {', '.join(ALGOS)}")
+    if s["init"] != "torch":
+        raise ValueError("SB3's layers always start at nn.Linear's init: the table must say init=torch")
+    return dict(
+        learning_rate=s["lr"], buffer_size=s["buffer_size"], learning_starts=s["learning_starts"],
+        batch_size=s["batch_size"], tau=s["tau"], gamma=s["gamma"], train_freq=(s["train_freq"], "step"),
+        gradient_steps=s["gradient_steps"], policy_delay=s["policy_delay"],
+        target_policy_noise=s["target_noise"], target_noise_clip=s["target_noise_clip"],
+        replay_buffer_kwargs=dict(handle_timeout_termination=True),  # time-outs bootstrap (the engine's term flag)
+        policy_kwargs=dict(net_arch=list(s["hidden"]), n_critics=2 if algo == "td3" else 1),
+    )
+
+
+# --------------------------------------------------------------------------- statistics
+def mean_se(x) -> tuple[float, float]:
+    """Mean and standard error (ddof 1) of a 1-D sample."""
+    x = np.asarray(x, np.float64)
+    return float(x.mean()), float(x.std(ddof=1) / math.sqrt(len(x))) if len(x) > 1 else 0.0
+
+
+def welch(a, b) -> Dict[str, float]:
+    """Welch's two-sample t-test of mean(a) - mean(b) (scipy)."""
+    from scipy import stats
+
+    r = stats.ttest_ind(np.asarray(a, float), np.asarray(b, float), equal_var=False)
+    return {"t": float(r.statistic), "p": float(r.pvalue), "df": float(getattr(r, "df", np.nan))}
+
+
+def bootstrap_diff(a, b, n: int = 10_000, seed: int = 0, level: float = 0.95) -> Dict[str, float]:
+    """Percentile bootstrap interval of mean(a) - mean(b), each sample resampled on its own."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    rng = np.random.default_rng(seed)
+    da = a[rng.integers(0, len(a), (n, len(a)))].mean(1)
+    db = b[rng.integers(0, len(b), (n, len(b)))].mean(1)
+    d = da - db
+    q = (1.0 - level) / 2.0
+    return {"diff": float(a.mean() - b.mean()), "lo": float(np.quantile(d, q)), "hi": float(np.quantile(d, 1.0 - q)),
+            "level": level, "n": n}
+
+
+# --------------------------------------------------------------------------- arguments
+@dataclasses.dataclass
+class Args:
+    algos: List[str] = dataclasses.field(default_factory=lambda: list(ALGOS))
+    seeds: int = 5
+    root: str = "/work/peer_runs"  # where runs, curves and SB3 actors are written (outside git)
+    results: str = str(RESULTS)
+    episodes: int = 10  # cross step: episodes per final policy per engine
+    steps: Optional[int] = None  # override SETTINGS["steps"] (smoke tests of the pipeline only)
+    learning_starts: Optional[int] = None
+    eval_every: Optional[int] = None
+
+
+def parse_args(argv: Sequence[str]) -> Args:
+    from expectjax.config import parse_dotlist
+
+    from expectjax.errors import ConfigError
+
+    class ArgError(ConfigError):
+        pass
+
+    a = parse_dotlist(list(argv), Args, error=ArgError, example="algos=td3 seeds=5")
+    bad = [x for x in a.algos if x not in ALGOS]
+    if bad:
+        raise ArgError(f"unknown algos {bad}; accepted: {', '.join(ALGOS)}")
+    if a.seeds < 1:
+        raise ArgError(f"seeds must be >= 1; got {a.seeds}")
+    return a
+
+
+def settings_of(a: Args) -> Dict[str, Any]:
+    s = dict(SETTINGS)
+    for k in ("steps", "learning_starts", "eval_every"):
+        if getattr(a, k) is not None:
+            s[k] = getattr(a, k)
+    return s
+
+
+def _write_json(path: Path, obj) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, path)
+
+
+# --------------------------------------------------------------------------- SB3 side
+def sb3_actor_weights(model) -> Dict[str, np.ndarray]:
+    """The SB3 TD3 actor's layers as arrays: W{i} (in, out), b{i} (out,), ReLU between, tanh last."""
+    import torch
+
+    out, i = {}, 0
+    for layer in model.actor.mu:
+        if isinstance(layer, torch.nn.Linear):
+            out[f"W{i}"] = layer.weight.detach().cpu().numpy().T.astype(np.float32)
+            out[f"b{i}"] = layer.bias.detach().cpu().numpy().astype(np.float32)
+            i += 1
+    return out
+
+
+def mlp_actor_numpy(weights: Dict[str, np.ndarray]):
+    """The saved actor as a function obs [E, obs_dim] -> actions [E, act_dim] in [-1, 1] (NumPy)."""
+    n = len([k for k in weights if k.startswith("W")])
+
+    def policy(obs):
+        h = np.asarray(obs, np.float32)
+        for i in range(n):
+            h = h @ weights[f"W{i}"] + weights[f"b{i}"]
+            h = np.maximum(h, 0.0) if i < n - 1 else np.tanh(h)
+        return h
+
+    return policy
+
+
+def mlp_actor_jax(weights: Dict[str, np.ndarray]):
+    """The saved actor as a JAX function obs [E, obs_dim] -> actions [E, act_dim] in [-1, 1]."""
+    import jax.numpy as jnp
+
+    n = len([k for k in weights if k.startswith("W")])
+    w = {k: jnp.asarray(v) for k, v in weights.items()}
+
+    def policy(obs):
+        h = jnp.asarray(obs, jnp.float32)
+        for i in range(n):
+            h = h @ w[f"W{i}"] + w[f"b{i}"]
+            h = jnp.maximum(h, 0.0) if i < n - 1 else jnp.tanh(h)
+        return h
+
+    return policy
+
+
+def gym_eval(policy, episodes: int, seed: int) -> List[float]:
+    """Returns of ``episodes`` deterministic episodes of ``policy`` (obs batch -> action batch) on
+    Gymnasium Hopper-v4 (C MuJoCo, its 1000-step time limit), resets seeded seed, seed+1, ..."""
+    import gymnasium as gym
+
+    env = gym.make(GYM_ENV)
+    rets = []
+    for k in range(episodes):
+        obs, _ = env.reset(seed=seed + k)
+        done, ret = False, 0.0
+        while not done:
+            a = policy(obs[None])[0]
+            obs, r, term, trunc, _ = env.step(a)
+            ret += float(r)
+            done = term or trunc
+        rets.append(ret)
+    env.close()
+    return rets
+
+
+def train_sb3(algo: str, seed: int, s: Dict[str, Any], folder: Path) -> Dict[str, Any]:
+    """One SB3 TD3 run: curve (deterministic C MuJoCo evaluations after the update phase of each
+    eval_every-th step), wall times, and the final actor's weights (actor.npz)."""
+    import gymnasium as gym
+    import torch
+    from stable_baselines3 import TD3
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    torch.set_num_threads(1)
+    env = gym.make(GYM_ENV)
+    act_dim = env.action_space.shape[0]
+    noise = NormalActionNoise(np.zeros(act_dim), s["expl_noise"] * np.ones(act_dim))
+    model = TD3("MlpPolicy", env, action_noise=noise, seed=seed, device="cpu", verbose=0, **sb3_kwargs(algo, s))
+    evals: List[Dict[str, Any]] = []
+    eval_time = [0.0]
+
+    def evaluate(step):
+        t = time.time()
+        pol = lambda o: model.predict(o, deterministic=True)[0]  # noqa: E731  (actions in [-1, 1]: Hopper's box)
+        rets = gym_eval(pol, s["eval_episodes"], seed=10_000 * (seed + 1))
+        evals.append({"step": int(step), "mean": float(np.mean(rets)), "returns": rets})
+        eval_time[0] += time.time() - t
+
+    class EvalAtSteps(BaseCallback):
+        # on_rollout_start runs after the previous update phase: the policy of step k has seen
+        # the update that follows step k's collection, as the engine's eval at a chunk boundary
+        def __init__(self):
+            super().__init__()
+            self.next = s["eval_every"]
+
+        def _on_rollout_start(self):
+            if self.num_timesteps >= self.next:
+                evaluate(self.num_timesteps)
+                self.next += s["eval_every"]
+
+        def _on_step(self):
+            return True
+
+    t0 = time.time()
+    model.learn(total_timesteps=s["steps"], callback=EvalAtSteps())
+    if not evals or evals[-1]["step"] < model.num_timesteps:
+        evaluate(model.num_timesteps)
+    wall = time.time() - t0
+    w = sb3_actor_weights(model)
+    folder.mkdir(parents=True, exist_ok=True)
+    np.savez(folder / f"actor_seed{seed}.npz", **w)
+    rec = {"engine": "sb3", "algo": algo, "seed": seed, "steps": int(model.num_timesteps), "evals": evals,
+           "wall_s": round(wall, 2), "eval_wall_s": round(eval_time[0], 2),
+           "train_steps_per_s": round(model.num_timesteps / max(wall - eval_time[0], 1e-9), 1),
+           "versions": {"stable_baselines3": __import__("stable_baselines3").__version__, "torch": torch.__version__,
+                        "gymnasium": gym.__version__, "mujoco": __import__("mujoco").__version__}}
+    _write_json(folder / f"seed{seed}.json", rec)
+    return rec
+
+
+def cmd_sb3(a: Args) -> int:
+    s = settings_of(a)
+    for seed in range(a.seeds):  # seed-major: every method has as many seeds at any time
+        for algo in a.algos:
+            folder = Path(a.root) / "sb3" / algo
+            if (folder / f"seed{seed}.json").exists():
+                print(f"sb3 {algo} seed {seed}: done, kept", flush=True)
+                continue
+            rec = train_sb3(algo, seed, s, folder)
+            print(f"sb3 {algo} seed {seed}: final {rec['evals'][-1]['mean']:.1f}, wall {rec['wall_s']:.0f} s, "
+                  f"{rec['train_steps_per_s']:.0f} steps/s", flush=True)
+    return 0
+
+
+# --------------------------------------------------------------------------- engine side
+def cmd_engine(a: Args) -> int:
+    s = settings_of(a)
+    for algo in a.algos:
+        out = Path(a.root) / "expectjax" / algo
+        if (out / "summary.json").exists():
+            print(f"expectjax {algo}: done, kept", flush=True)
+            continue
+        argv = engine_overrides(algo, a.seeds, str(out), s) + ["overwrite=true"]
+        print("python -m expectjax.run " + " ".join(argv), flush=True)
+        t0 = time.time()
+        subprocess.run([sys.executable, "-m", "expectjax.run", *argv], check=True,
+                       env={**os.environ, "PYTHONPATH": str(REPO_ROOT)})
+        print(f"expectjax {algo}: {time.time() - t0:.0f} s", flush=True)
+    return 0
+
+
+# --------------------------------------------------------------------------- reading results
+def read_sb3(root: Path, algo: str) -> List[Dict[str, Any]]:
+    folder = root / "sb3" / algo
+    return [json.loads(p.read_text()) for p in sorted(folder.glob("seed*.json"), key=lambda p: int(p.stem[4:]))]
+
+
+def read_engine(root: Path, algo: str) -> Optional[Dict[str, Any]]:
+    """The engine run folder's curves (evals.jsonl nominal returns on MJX) and summary."""
+    folder = root / "expectjax" / algo
+    if not (folder / "summary.json").exists():
+        return None
+    rows = [json.loads(line) for line in (folder / "evals.jsonl").read_text().splitlines() if line.strip()]
+    summary = json.loads((folder / "summary.json").read_text())
+    seeds = sorted({r["seed"] for r in rows})
+    curves = {sd: sorted(((r["step"], r["nominal"]) for r in rows if r["seed"] == sd)) for sd in seeds}
+    return {"folder": str(folder), "summary": summary, "curves": curves}
+
+
+def curves_table(root: Path, algo: str) -> Dict[str, Dict[str, Any]]:
+    """{engine: {"steps": [...], "per_seed": {seed: [returns]}, "wall_s": ..}} as measured."""
+    out: Dict[str, Dict[str, Any]] = {}
+    sb = read_sb3(root, algo)
+    if sb:
+        steps = [e["step"] for e in sb[0]["evals"]]
+        out["sb3"] = {"steps": steps, "per_seed": {r["seed"]: [e["mean"] for e in r["evals"]] for r in sb},
+                      "wall_s": sum(r["wall_s"] for r in sb), "eval_wall_s": sum(r["eval_wall_s"] for r in sb),
+                      "simulator": "C MuJoCo (Gymnasium Hopper-v4)"}
+    en = read_engine(root, algo)
+    if en:
+        steps = [st for st, _ in next(iter(en["curves"].values()))]
+        out["expectjax"] = {"steps": steps, "per_seed": {sd: [v for _, v in c] for sd, c in en["curves"].items()},
+                            "wall_s": en["summary"].get("wall_s"),
+                            "compile_s": en["summary"].get("first_chunk_s (compile + 1 chunk)"),
+                            "simulator": "MJX (float32)"}
+    return out
+
+
+# --------------------------------------------------------------------------- cross-engine step
+def _engine_policy(folder: Path, run_index: int):
+    """Run ``run_index``'s trained actor of an engine folder as obs batch -> actions in [-1, 1]."""
+    import jax
+
+    from expectjax import evaluate
+
+    loaded = evaluate.load_run_folder(folder)
+    params = jax.tree_util.tree_map(lambda x: x[run_index], loaded.actor)
+    head = int(loaded.head[run_index])
+    act = loaded.trainer.act
+    return jax.jit(lambda obs: act(params, obs, head)), loaded
+
+
+def cmd_cross(a: Args) -> int:
+    """The 2x2 table's cells: every final policy of both sides scored on C MuJoCo and on MJX."""
+    try:
+        from expectjax import cross_engine
+    except ImportError:
+        print("cross: expectjax.cross_engine (mujoco_returns, mjx_returns) is not in this checkout; "
+              "the cross-engine step needs it", file=sys.stderr)
+        return 2
+    from expectjax.envs.registry import make_env
+    from expectjax import config as config_lib
+
+    root = Path(a.root)
+    env = make_env(config_lib.make(env=ENGINE_ENV))
+    rows = []
+    for algo in a.algos:
+        for r in read_sb3(root, algo):
+            w = dict(np.load(root / "sb3" / algo / f"actor_seed{r['seed']}.npz"))
+            pol = mlp_actor_jax(w)
+            for sim, fn in (("mujoco", cross_engine.mujoco_returns), ("mjx", cross_engine.mjx_returns)):
+                rets = np.asarray(fn(pol, env, a.episodes, 20_000 + r["seed"]))
+                rows.append({"algo": algo, "trained_on": "sb3", "seed": r["seed"], "scored_on": sim,
+                             "mean": float(rets.mean()), "returns": rets.tolist()})
+        folder = root / "expectjax" / algo
+        if (folder / "summary.json").exists():
+            runs = json.loads((folder / "runs.json").read_text())
+            for run in runs:
+                pol, loaded = _engine_policy(folder, run["index"])
+                for sim, fn in (("mujoco", cross_engine.mujoco_returns), ("mjx", cross_engine.mjx_returns)):
+                    rets = np.asarray(fn(pol, loaded.env, a.episodes, 20_000 + run["seed"]))
+                    rows.append({"algo": algo, "trained_on": "expectjax", "seed": run["seed"], "scored_on": sim,
+                                 "mean": float(rets.mean()), "returns": rets.tolist()})
+        print(f"cross {algo}: {sum(1 for x in rows if x['algo'] == algo)} cells scored", flush=True)
+    _write_json(root / "cross.json", {"episodes": a.episodes, "rows": rows})
+    print(f"wrote {root / 'cross.json'}")
+    return 0
+
+
+# --------------------------------------------------------------------------- report
+def final_returns(curves: Dict[str, Any]) -> np.ndarray:
+    """Each seed's last evaluation (the final policy at the last step), as measured."""
+    return np.asarray([v[-1] for _, v in sorted(curves["per_seed"].items())], np.float64)
+
+
+def compare(a_vals, b_vals, seed: int = 0) -> Dict[str, Any]:
+    """mean +- SE of both samples, Welch's t-test and the bootstrap interval of mean(a) - mean(b)."""
+    ma, sa = mean_se(a_vals)
+    mb, sb = mean_se(b_vals)
+    return {"a": {"mean": ma, "se": sa, "n": len(a_vals)}, "b": {"mean": mb, "se": sb, "n": len(b_vals)},
+            "welch": welch(a_vals, b_vals), "bootstrap": bootstrap_diff(a_vals, b_vals, seed=seed)}
+
+
+def cmd_report(a: Args) -> int:
+    from expectjax import plots
+
+    root, res = Path(a.root), Path(a.results)
+    res.mkdir(parents=True, exist_ok=True)
+    summary: Dict[str, Any] = {"settings": settings_of(a), "residual_differences": list(RESIDUAL_DIFFERENCES),
+                               "methods": {}}
+    md = ["| method | engine (curve simulator) | seeds | final return (mean +- SE) | wall s (all seeds) |",
+          "|---|---|---:|---:|---:|"]
+    csv = ["method,engine,seed,step,return"]
+    for algo in a.algos:
+        ct = curves_table(root, algo)
+        if not ct:
+            continue
+        entry: Dict[str, Any] = {}
+        fig_curves = {}
+        for eng, c in ct.items():
+            finals = final_returns(c)
+            m, se = mean_se(finals)
+            entry[eng] = {"steps": c["steps"], "per_seed": {str(k): v for k, v in c["per_seed"].items()},
+                          "final": finals.tolist(), "final_mean": m, "final_se": se, "wall_s": c["wall_s"],
+                          "simulator": c["simulator"], **({"compile_s": c["compile_s"]} if "compile_s" in c else {}),
+                          **({"eval_wall_s": c["eval_wall_s"]} if "eval_wall_s" in c else {})}
+            md.append(f"| {algo} | {eng} ({c['simulator']}) | {len(finals)} | {m:.0f} +- {se:.0f} | "
+                      f"{c['wall_s']:.0f} |")
+            for sd, vals in sorted(c["per_seed"].items()):
+                csv += [f"{algo},{eng},{sd},{st},{v}" for st, v in zip(c["steps"], vals)]
+            mat = np.asarray([v for _, v in sorted(c["per_seed"].items())], np.float64)
+            cm, cse = plots.mean_se(mat, axis=0)
+            fig_curves[f"{eng} on {c['simulator'].split(' (')[0]} (n={mat.shape[0]})"] = (c["steps"], cm, cse)
+        if "sb3" in entry and "expectjax" in entry:
+            entry["expectjax_minus_sb3"] = compare(entry["expectjax"]["final"], entry["sb3"]["final"])
+        summary["methods"][algo] = entry
+        plots.learning_curves(fig_curves, title=f"Hopper, {algo}: deterministic evaluation, mean +- SE over seeds",
+                              ylabel="evaluation return", path=res / f"curves_{algo}.png")
+    md += ["", "| method | expectjax - sb3 (final, as measured) | Welch t (df) | Welch p | bootstrap 95% CI |",
+           "|---|---:|---:|---:|---:|"]
+    for algo, e in summary["methods"].items():
+        if "expectjax_minus_sb3" in e:
+            c = e["expectjax_minus_sb3"]
+            md.append(f"| {algo} | {c['bootstrap']['diff']:.0f} | {c['welch']['t']:.2f} ({c['welch']['df']:.1f}) | "
+                      f"{c['welch']['p']:.3f} | [{c['bootstrap']['lo']:.0f}, {c['bootstrap']['hi']:.0f}] |")
+    cross = root / "cross.json"
+    if cross.exists():
+        md += ["", *cross_table(json.loads(cross.read_text()), summary)]
+    else:
+        md += ["", "Cross-engine 2x2 table: pending (`python experiments/peer_sb3.py cross root=...`, then report)."]
+    _write_json(res / "summary.json", summary)
+    (res / "curves.csv").write_text("\n".join(csv) + "\n")
+    (res / "table.md").write_text("\n".join(md) + "\n")
+    print("\n".join(md))
+    return 0
+
+
+def cross_table(cross: Dict[str, Any], summary: Dict[str, Any]) -> List[str]:
+    """The 2x2 (trained by x scored on) table per method, mean +- SE over seeds, and the
+    difference of the two trainers on each simulator (Welch p, bootstrap CI)."""
+    rows = cross["rows"]
+    md = [f"Final policies on both simulators ({cross['episodes']} deterministic episodes per policy), mean +- SE "
+          "over seeds:", "",
+          "| method | trained by | on C MuJoCo | on MJX |", "|---|---|---:|---:|"]
+    summary["cross"] = {}
+    for algo in sorted({r["algo"] for r in rows}):
+        cells = {}
+        for tr in ENGINES:
+            for sim in ("mujoco", "mjx"):
+                v = [r["mean"] for r in rows if r["algo"] == algo and r["trained_on"] == tr and r["scored_on"] == sim]
+                cells[(tr, sim)] = v
+            if cells[(tr, "mujoco")]:
+                f = lambda v: "%.0f +- %.0f" % mean_se(v) if v else "-"  # noqa: E731
+                md.append(f"| {algo} | {tr} | {f(cells[(tr, 'mujoco')])} | {f(cells[(tr, 'mjx')])} |")
+        summary["cross"][algo] = {}
+        for sim in ("mujoco", "mjx"):
+            a, b = cells[("expectjax", sim)], cells[("sb3", sim)]
+            if len(a) > 1 and len(b) > 1:
+                summary["cross"][algo][sim] = compare(a, b)
+    md += ["", "| method | scored on | expectjax - sb3 | Welch p | bootstrap 95% CI |", "|---|---|---:|---:|---:|"]
+    for algo, d in summary["cross"].items():
+        for sim, c in d.items():
+            md.append(f"| {algo} | {sim} | {c['bootstrap']['diff']:.0f} | {c['welch']['p']:.3f} | "
+                      f"[{c['bootstrap']['lo']:.0f}, {c['bootstrap']['hi']:.0f}] |")
+    return md
+
+
+def cmd_settings(a: Args) -> int:
+    print(json.dumps(settings_of(a), indent=1))
+    for algo in a.algos:
+        print(f"\n{algo} engine: python -m expectjax.run " + " ".join(engine_overrides(algo, a.seeds, "OUT", settings_of(a))))
+        print(f"{algo} sb3: TD3('MlpPolicy', env, action_noise=NormalActionNoise(0, {SETTINGS['expl_noise']}), "
+              + ", ".join(f"{k}={v!r}" for k, v in sb3_kwargs(algo, settings_of(a)).items()) + ")")
+    return 0
+
+
+COMMANDS = {"sb3": cmd_sb3, "engine": cmd_engine, "cross": cmd_cross, "report": cmd_report, "settings": cmd_settings}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
+        print(__doc__)
+        if argv and argv[0] not in ("-h", "--help"):
+            print(f"unknown subcommand {argv[0]!r}; accepted: {', '.join(COMMANDS)}", file=sys.stderr)
+            return 2
+        return 0
+    from expectjax.errors import ConfigError
+
+    try:
+        a = parse_args(argv[1:])
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return COMMANDS[argv[0]](a)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
