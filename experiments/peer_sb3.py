@@ -390,53 +390,111 @@ def curves_table(root: Path, algo: str) -> Dict[str, Dict[str, Any]]:
 
 
 # --------------------------------------------------------------------------- cross-engine step
-def _engine_policy(folder: Path, run_index: int):
-    """Run ``run_index``'s trained actor of an engine folder as obs batch -> actions in [-1, 1]."""
+def flax_actor_weights(params) -> Dict[str, np.ndarray]:
+    """An engine actor's parameters (``expectjax.networks.Actor``, one head) in the layout of
+    :func:`sb3_actor_weights`: the body's Dense layers in order, then the output layer."""
+    p = params["params"] if "params" in params else params
+    body = p["_Body_0"]
+    layers = [body[f"Dense_{i}"] for i in range(len(body))] + [p["Dense_0"]]
+    out = {}
+    for i, d in enumerate(layers):
+        out[f"W{i}"] = np.asarray(d["kernel"], np.float32)
+        out[f"b{i}"] = np.asarray(d["bias"], np.float32)
+    return out
+
+
+def engine_actors(folder: Path) -> List[Dict[str, Any]]:
+    """Every run's final actor of an engine run folder (params/run*.msgpack) as weight dicts."""
+    from flax import serialization
+
+    from expectjax.layout import RunFolder
+
+    rf = RunFolder(folder)
+    out = []
+    for r in rf.read_runs():
+        d = serialization.msgpack_restore(rf.params(r["index"], r["name"]).read_bytes())
+        if int(np.asarray(d.get("head", 0))) != 0:
+            raise ValueError("only one-head actors are compared here")
+        out.append({"seed": r["seed"], "weights": flax_actor_weights(d["actor"])})
+    return out
+
+
+def mjx_scores(weights: List[Dict[str, np.ndarray]], episodes: int, seed: int) -> np.ndarray:
+    """(P, episodes) returns of P MLP actors on MJX Hopper (the engine's env and defaults), all
+    policies in one vmapped rollout (expectjax.evaluate's evaluator: deterministic actions,
+    episodes end at termination or the 1000-step limit)."""
     import jax
+    import jax.numpy as jnp
 
+    from expectjax import config as config_lib
     from expectjax import evaluate
+    from expectjax.envs.registry import make_env
 
-    loaded = evaluate.load_run_folder(folder)
-    params = jax.tree_util.tree_map(lambda x: x[run_index], loaded.actor)
-    head = int(loaded.head[run_index])
-    act = loaded.trainer.act
-    return jax.jit(lambda obs: act(params, obs, head)), loaded
+    env = make_env(config_lib.make(env=ENGINE_ENV))
+    n = len([k for k in weights[0] if k.startswith("W")])
+
+    def act(w, obs, head):
+        h = obs
+        for i in range(n):
+            h = h @ w[f"W{i}"] + w[f"b{i}"]
+            h = jnp.maximum(h, 0.0) if i < n - 1 else jnp.tanh(h)
+        return h  # Hopper's control range is [-1, 1]
+
+    ev = evaluate.make_evaluator(env, act)
+    stacked = {k: jnp.stack([jnp.asarray(w[k]) for w in weights]) for k in weights[0]}
+    ref = jnp.asarray(env.uset.reference, jnp.float32)[None]
+    heads = jnp.zeros((len(weights),), jnp.int32)
+    rets = ev.returns_runs(stacked, heads, ref, jax.random.key(seed), episodes=episodes, chunk_size=episodes)
+    return np.asarray(rets)[:, 0, :]
 
 
 def cmd_cross(a: Args) -> int:
-    """The 2x2 table's cells: every final policy of both sides scored on C MuJoCo and on MJX."""
+    """The 2x2 table's cells: every final policy of both sides scored on C MuJoCo and on MJX.
+
+    With ``expectjax.cross_engine`` in the checkout its ``mujoco_returns`` / ``mjx_returns``
+    score them; without it, this script's own scorers: Gymnasium Hopper-v4 (the simulator of the
+    SB3 curves, :func:`gym_eval`) and the engine's MJX evaluator (:func:`mjx_scores`)."""
     try:
         from expectjax import cross_engine
     except ImportError:
-        print("cross: expectjax.cross_engine (mujoco_returns, mjx_returns) is not in this checkout; "
-              "the cross-engine step needs it", file=sys.stderr)
-        return 2
-    from expectjax.envs.registry import make_env
-    from expectjax import config as config_lib
-
+        cross_engine = None
     root = Path(a.root)
-    env = make_env(config_lib.make(env=ENGINE_ENV))
-    rows = []
+    policies = []  # (algo, trained_on, seed, weights)
     for algo in a.algos:
         for r in read_sb3(root, algo):
-            w = dict(np.load(root / "sb3" / algo / f"actor_seed{r['seed']}.npz"))
-            pol = mlp_actor_jax(w)
-            for sim, fn in (("mujoco", cross_engine.mujoco_returns), ("mjx", cross_engine.mjx_returns)):
-                rets = np.asarray(fn(pol, env, a.episodes, 20_000 + r["seed"]))
-                rows.append({"algo": algo, "trained_on": "sb3", "seed": r["seed"], "scored_on": sim,
-                             "mean": float(rets.mean()), "returns": rets.tolist()})
+            policies.append((algo, "sb3", r["seed"], dict(np.load(root / "sb3" / algo / f"actor_seed{r['seed']}.npz"))))
         folder = root / "expectjax" / algo
         if (folder / "summary.json").exists():
-            runs = json.loads((folder / "runs.json").read_text())
-            for run in runs:
-                pol, loaded = _engine_policy(folder, run["index"])
-                for sim, fn in (("mujoco", cross_engine.mujoco_returns), ("mjx", cross_engine.mjx_returns)):
-                    rets = np.asarray(fn(pol, loaded.env, a.episodes, 20_000 + run["seed"]))
-                    rows.append({"algo": algo, "trained_on": "expectjax", "seed": run["seed"], "scored_on": sim,
-                                 "mean": float(rets.mean()), "returns": rets.tolist()})
-        print(f"cross {algo}: {sum(1 for x in rows if x['algo'] == algo)} cells scored", flush=True)
-    _write_json(root / "cross.json", {"episodes": a.episodes, "rows": rows})
-    print(f"wrote {root / 'cross.json'}")
+            policies += [(algo, "expectjax", e["seed"], e["weights"]) for e in engine_actors(folder)]
+    if not policies:
+        print(f"cross: no finished runs under {root}", file=sys.stderr)
+        return 2
+    rows = []
+    t0 = time.time()
+    if cross_engine is not None:
+        from expectjax import config as config_lib
+        from expectjax.envs.registry import make_env
+
+        scorer = "expectjax.cross_engine"
+        env = make_env(config_lib.make(env=ENGINE_ENV))
+        for algo, tr, seed, w in policies:
+            for sim, fn, pol in (("mujoco", cross_engine.mujoco_returns, mlp_actor_numpy(w)),
+                                 ("mjx", cross_engine.mjx_returns, mlp_actor_jax(w))):
+                rets = np.asarray(fn(pol, env, a.episodes, 20_000 + seed), np.float64).reshape(-1)
+                rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": sim,
+                             "mean": float(rets.mean()), "returns": rets.tolist()})
+    else:
+        scorer = "peer_sb3 (Gymnasium Hopper-v4 episodes; expectjax.evaluate.make_evaluator on MJX)"
+        mjx = mjx_scores([p[3] for p in policies], a.episodes, 20_000)
+        for (algo, tr, seed, w), m in zip(policies, mjx):
+            rets = gym_eval(mlp_actor_numpy(w), a.episodes, 20_000)
+            rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mujoco",
+                         "mean": float(np.mean(rets)), "returns": rets})
+            rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mjx",
+                         "mean": float(m.mean()), "returns": m.tolist()})
+    _write_json(root / "cross.json", {"episodes": a.episodes, "scorer": scorer, "wall_s": round(time.time() - t0, 1),
+                                      "rows": rows})
+    print(f"wrote {root / 'cross.json'} ({len(rows)} cells, scorer: {scorer}, {time.time() - t0:.0f} s)")
     return 0
 
 

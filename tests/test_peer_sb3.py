@@ -1,0 +1,120 @@
+"""experiments/peer_sb3.py without SB3 or torch: the settings' translation for the engine, the
+statistics, the actor layout shared by both sides, the report on synthetic result files.
+(The SB3 keyword check skips where stable-baselines3 is not installed; nothing here imports torch.)"""
+
+import inspect
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from experiments import peer_sb3  # noqa: E402
+
+
+def test_the_table_reaches_the_engine_config_unchanged():
+    from expectjax import config as config_lib
+
+    s = peer_sb3.SETTINGS
+    for algo in peer_sb3.ALGOS:
+        c = config_lib.parse(peer_sb3.engine_overrides(algo, 5, "/tmp/x", s))
+        assert (c.algo, c.seeds, c.steps, c.num_envs) == (algo, 5, s["steps"], 1)
+        assert c.actor_lr == c.critic_lr == s["lr"]
+        for k in ("learning_starts", "batch_size", "buffer_size", "train_freq", "gradient_steps", "policy_delay",
+                  "tau", "gamma", "expl_noise", "target_noise", "target_noise_clip", "init", "eval_every",
+                  "eval_episodes"):
+            assert getattr(c, k) == s[k], k
+        assert list(c.hidden) == list(s["hidden"])
+    kw = peer_sb3.sb3_kwargs("td3_single", s)
+    assert kw["policy_kwargs"] == {"net_arch": list(s["hidden"]), "n_critics": 1}
+    assert kw["train_freq"] == (s["train_freq"], "step") and kw["gradient_steps"] == s["gradient_steps"]
+    assert peer_sb3.sb3_kwargs("td3", s)["policy_kwargs"]["n_critics"] == 2
+    with pytest.raises(ValueError, match="policy_delay"):
+        peer_sb3.engine_overrides("td3", 1, "/tmp/x", {**s, "gradient_steps": 25})
+    with pytest.raises(ValueError, match="accepted"):
+        peer_sb3.sb3_kwargs("sac", s)
+    assert "torch" not in sys.modules or "stable_baselines3" in sys.modules  # the module never imports torch itself
+
+
+def test_sb3_kwargs_are_td3_arguments():
+    sb3 = pytest.importorskip("stable_baselines3")
+    params = inspect.signature(sb3.TD3.__init__).parameters
+    assert set(peer_sb3.sb3_kwargs("td3")) <= set(params)
+
+
+def test_statistics():
+    a = np.array([1.0, 2.0, 3.0, 4.0])
+    b = np.array([0.0, 0.5, 1.0])
+    m, se = peer_sb3.mean_se(a)
+    assert m == 2.5 and se == pytest.approx(np.std(a, ddof=1) / 2)
+    w = peer_sb3.welch(a, b)
+    va, vb = a.var(ddof=1) / 4, b.var(ddof=1) / 3  # Welch's t and Satterthwaite's df by hand
+    assert w["t"] == pytest.approx((a.mean() - b.mean()) / np.sqrt(va + vb))
+    assert w["df"] == pytest.approx((va + vb) ** 2 / (va ** 2 / 3 + vb ** 2 / 2))
+    bs = peer_sb3.bootstrap_diff(a, b, n=2000, seed=1)
+    assert bs["diff"] == pytest.approx(2.0) and bs["lo"] < 2.0 < bs["hi"]
+    assert bs["lo"] >= a.min() - b.max() and bs["hi"] <= a.max() - b.min()
+    same = peer_sb3.bootstrap_diff(a, a + 10.0, n=500)
+    assert same["hi"] < 0  # a shift larger than the spread: the interval excludes 0
+
+
+def test_engine_actor_in_the_shared_layout_computes_the_engine_actor():
+    import jax
+    import jax.numpy as jnp
+
+    from expectjax import networks
+
+    actor = networks.Actor((8, 6), 3, 1, weight_init="torch")
+    obs = jax.random.normal(jax.random.key(1), (4, 11))
+    params = actor.init(jax.random.key(0), obs[0])
+    w = peer_sb3.flax_actor_weights(jax.tree_util.tree_map(np.asarray, params))
+    assert [w[f"W{i}"].shape for i in range(3)] == [(11, 8), (8, 6), (6, 3)]
+    want = np.asarray(actor.apply(params, obs))[:, 0, :]
+    np.testing.assert_allclose(peer_sb3.mlp_actor_numpy(w)(np.asarray(obs)), want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(peer_sb3.mlp_actor_jax(w)(obs)), want, rtol=1e-5, atol=1e-6)
+    assert np.abs(want).max() <= 1.0 and not np.allclose(want, jnp.zeros_like(want))
+
+
+def _fake_results(root: Path, finals: dict):
+    """SB3 seed files and an engine run folder's evals.jsonl / summary.json, as the two sides write them."""
+    steps = [25_000, 50_000]
+    for algo, (sb, en) in finals.items():
+        d = root / "sb3" / algo
+        d.mkdir(parents=True)
+        for seed, v in enumerate(sb):
+            rec = {"seed": seed, "evals": [{"step": st, "mean": v * st / steps[-1]} for st in steps],
+                   "wall_s": 10.0, "eval_wall_s": 1.0}
+            (d / f"seed{seed}.json").write_text(json.dumps(rec))
+        e = root / "expectjax" / algo
+        e.mkdir(parents=True)
+        rows = [{"step": st, "run": s, "seed": s, "nominal": v * st / steps[-1]} for st in steps for s, v in enumerate(en)]
+        (e / "evals.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+        (e / "summary.json").write_text(json.dumps({"wall_s": 20.0, "first_chunk_s (compile + 1 chunk)": 5.0}))
+
+
+def test_report_on_synthetic_results(tmp_path):
+    finals = {"td3": ([1000.0, 1100.0, 1200.0], [1500.0, 1600.0, 1700.0]), "td3_single": ([800.0, 900.0], [850.0, 950.0])}
+    _fake_results(tmp_path / "runs", finals)
+    res = tmp_path / "res"
+    assert peer_sb3.main(["report", f"root={tmp_path / 'runs'}", f"results={res}"]) == 0
+    s = json.loads((res / "summary.json").read_text())
+    td3 = s["methods"]["td3"]
+    assert td3["sb3"]["final_mean"] == pytest.approx(1100.0) and td3["expectjax"]["final_mean"] == pytest.approx(1600.0)
+    assert td3["expectjax_minus_sb3"]["bootstrap"]["diff"] == pytest.approx(500.0)
+    assert td3["expectjax_minus_sb3"]["welch"]["p"] < 0.05
+    assert s["methods"]["td3_single"]["expectjax_minus_sb3"]["welch"]["p"] > 0.5
+    table = (res / "table.md").read_text()
+    assert "| td3 | sb3 (C MuJoCo (Gymnasium Hopper-v4)) | 3 | 1100 +- 58 |" in table and "pending" in table
+    assert (res / "curves_td3.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len((res / "curves.csv").read_text().splitlines()) == 1 + 2 * (3 + 3 + 2 + 2)
+
+
+def test_bad_arguments_exit_2(capsys):
+    assert peer_sb3.main(["report", "algos=sac"]) == 2
+    assert "accepted: td3, td3_single" in capsys.readouterr().err
+    assert peer_sb3.main(["bogus"]) == 2
