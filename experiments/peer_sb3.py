@@ -47,6 +47,7 @@ if str(REPO_ROOT) not in sys.path:
 RESULTS = REPO_ROOT / "experiments" / "results" / "peer_sb3_hopper"
 ALGOS = ("td3", "td3_single")  # method names: the engine's algo= values
 ENGINES = ("sb3", "expectjax")
+SIMS = ("mujoco", "mjx")  # C MuJoCo (Gymnasium), MJX
 GYM_ENV = "Hopper-v4"
 ENGINE_ENV = "hopper"
 
@@ -166,11 +167,11 @@ class Args:
     steps: Optional[int] = None  # override SETTINGS["steps"] (smoke tests of the pipeline only)
     learning_starts: Optional[int] = None
     eval_every: Optional[int] = None
+    sims: List[str] = dataclasses.field(default_factory=lambda: ["mujoco", "mjx"])  # cross step: simulators to score on
 
 
 def parse_args(argv: Sequence[str]) -> Args:
     from expectjax.config import parse_dotlist
-
     from expectjax.errors import ConfigError
 
     class ArgError(ConfigError):
@@ -180,6 +181,9 @@ def parse_args(argv: Sequence[str]) -> Args:
     bad = [x for x in a.algos if x not in ALGOS]
     if bad:
         raise ArgError(f"unknown algos {bad}; accepted: {', '.join(ALGOS)}")
+    bad = [x for x in a.sims if x not in SIMS]
+    if bad:
+        raise ArgError(f"unknown sims {bad}; accepted: {', '.join(SIMS)}")
     if a.seeds < 1:
         raise ArgError(f"seeds must be >= 1; got {a.seeds}")
     return a
@@ -480,19 +484,23 @@ def cmd_cross(a: Args) -> int:
         for algo, tr, seed, w in policies:
             for sim, fn, pol in (("mujoco", cross_engine.mujoco_returns, mlp_actor_numpy(w)),
                                  ("mjx", cross_engine.mjx_returns, mlp_actor_jax(w))):
+                if sim not in a.sims:
+                    continue
                 rets = np.asarray(fn(pol, env, a.episodes, 20_000 + seed), np.float64).reshape(-1)
                 rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": sim,
                              "mean": float(rets.mean()), "returns": rets.tolist()})
     else:
         scorer = "peer_sb3 (Gymnasium Hopper-v4 episodes; expectjax.evaluate.make_evaluator on MJX)"
-        mjx = mjx_scores([p[3] for p in policies], a.episodes, 20_000)
-        for (algo, tr, seed, w), m in zip(policies, mjx):
+        for algo, tr, seed, w in policies if "mujoco" in a.sims else ():
             rets = gym_eval(mlp_actor_numpy(w), a.episodes, 20_000)
             rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mujoco",
                          "mean": float(np.mean(rets)), "returns": rets})
-            rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mjx",
-                         "mean": float(m.mean()), "returns": m.tolist()})
-    _write_json(root / "cross.json", {"episodes": a.episodes, "scorer": scorer, "wall_s": round(time.time() - t0, 1),
+        if "mjx" in a.sims:
+            for (algo, tr, seed, w), m in zip(policies, mjx_scores([p[3] for p in policies], a.episodes, 20_000)):
+                rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mjx",
+                             "mean": float(m.mean()), "returns": m.tolist()})
+    _write_json(root / "cross.json", {"episodes": a.episodes, "scorer": scorer, "sims": list(a.sims),
+                                      "wall_s": round(time.time() - t0, 1),
                                       "rows": rows})
     print(f"wrote {root / 'cross.json'} ({len(rows)} cells, scorer: {scorer}, {time.time() - t0:.0f} s)")
     return 0
