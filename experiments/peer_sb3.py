@@ -363,33 +363,64 @@ def read_sb3(root: Path, algo: str) -> List[Dict[str, Any]]:
 
 
 def read_engine(root: Path, algo: str) -> Optional[Dict[str, Any]]:
-    """The engine run folder's curves (evals.jsonl nominal returns on MJX) and summary."""
+    """The engine run folder's curves (evals.jsonl nominal returns on MJX) and summary (None
+    while it runs: the curves so far, the wall time of its last chunk)."""
     folder = root / "expectjax" / algo
-    if not (folder / "summary.json").exists():
+    if not (folder / "evals.jsonl").exists():
         return None
     rows = [json.loads(line) for line in (folder / "evals.jsonl").read_text().splitlines() if line.strip()]
-    summary = json.loads((folder / "summary.json").read_text())
+    summary = json.loads((folder / "summary.json").read_text()) if (folder / "summary.json").exists() else None
     seeds = sorted({r["seed"] for r in rows})
     curves = {sd: sorted(((r["step"], r["nominal"]) for r in rows if r["seed"] == sd)) for sd in seeds}
-    return {"folder": str(folder), "summary": summary, "curves": curves}
+    n = min(len(c) for c in curves.values())  # an evaluation being written: its complete steps only
+    curves = {sd: c[:n] for sd, c in curves.items()}
+    wall = summary.get("wall_s") if summary else None
+    if wall is None and (folder / "metrics.jsonl").exists():
+        lines = (folder / "metrics.jsonl").read_text().splitlines()
+        wall = json.loads(lines[-1])["time"] if lines else None
+    return {"folder": str(folder), "summary": summary, "curves": curves, "wall_s": wall}
 
 
 def curves_table(root: Path, algo: str) -> Dict[str, Dict[str, Any]]:
-    """{engine: {"steps": [...], "per_seed": {seed: [returns]}, "wall_s": ..}} as measured."""
+    """{engine: {"steps": [...], "per_seed": {seed: [returns]}, "wall_s": .., "finished": ..}} as measured."""
     out: Dict[str, Dict[str, Any]] = {}
     sb = read_sb3(root, algo)
     if sb:
         steps = [e["step"] for e in sb[0]["evals"]]
         out["sb3"] = {"steps": steps, "per_seed": {r["seed"]: [e["mean"] for e in r["evals"]] for r in sb},
                       "wall_s": sum(r["wall_s"] for r in sb), "eval_wall_s": sum(r["eval_wall_s"] for r in sb),
-                      "simulator": "C MuJoCo (Gymnasium Hopper-v4)"}
+                      "simulator": "C MuJoCo (Gymnasium Hopper-v4)", "finished": True}
     en = read_engine(root, algo)
-    if en:
+    if en and en["curves"] and next(iter(en["curves"].values())):
         steps = [st for st, _ in next(iter(en["curves"].values()))]
         out["expectjax"] = {"steps": steps, "per_seed": {sd: [v for _, v in c] for sd, c in en["curves"].items()},
-                            "wall_s": en["summary"].get("wall_s"),
-                            "compile_s": en["summary"].get("first_chunk_s (compile + 1 chunk)"),
+                            "wall_s": en["wall_s"], "finished": en["summary"] is not None,
+                            "compile_s": (en["summary"] or {}).get("first_chunk_s (compile + 1 chunk)"),
                             "simulator": "MJX (float32)"}
+    return out
+
+
+def cpu_seconds(log: Path) -> Dict[str, float]:
+    """CPU seconds (user + system) of each side's process per method, from the sampler's log
+    (lines ``unix_time pid cpu_s command``; the largest sample of each process)."""
+    best: Dict[tuple, float] = {}
+    if not log.exists():
+        return {}
+    for line in log.read_text().splitlines():
+        parts = line.split(maxsplit=3)
+        if len(parts) < 4:
+            continue
+        _, pid, cpu, cmd = parts
+        if "peer_sb3.py sb3" in cmd:
+            key = "sb3 " + cmd.split("algos=")[1].split()[0]
+        elif "expectjax.run" in cmd and "algo=" in cmd:
+            key = "expectjax " + cmd.split("algo=")[1].split()[0]
+        else:
+            continue
+        best[(key, pid)] = max(best.get((key, pid), 0.0), float(cpu))
+    out: Dict[str, float] = {}
+    for (key, _), v in best.items():
+        out[key] = out.get(key, 0.0) + v
     return out
 
 
@@ -507,9 +538,10 @@ def cmd_cross(a: Args) -> int:
 
 
 # --------------------------------------------------------------------------- report
-def final_returns(curves: Dict[str, Any]) -> np.ndarray:
-    """Each seed's last evaluation (the final policy at the last step), as measured."""
-    return np.asarray([v[-1] for _, v in sorted(curves["per_seed"].items())], np.float64)
+def returns_at(curves: Dict[str, Any], step: int) -> np.ndarray:
+    """Each seed's evaluation return at env step ``step``, as measured."""
+    i = curves["steps"].index(step)
+    return np.asarray([v[i] for _, v in sorted(curves["per_seed"].items())], np.float64)
 
 
 def compare(a_vals, b_vals, seed: int = 0) -> Dict[str, Any]:
@@ -521,14 +553,20 @@ def compare(a_vals, b_vals, seed: int = 0) -> Dict[str, Any]:
 
 
 def cmd_report(a: Args) -> int:
+    """summary.json, table.md, curves.csv and curves_<algo>.png. The two sides are compared at
+    the largest evaluation step both have (the final step once both finished), a side still
+    running (engine: all seeds, fewer steps) or cut short (SB3: fewer seeds) says so."""
     from expectjax import plots
 
     root, res = Path(a.root), Path(a.results)
     res.mkdir(parents=True, exist_ok=True)
+    cpu = cpu_seconds(root / "cpu.log")
     summary: Dict[str, Any] = {"settings": settings_of(a), "residual_differences": list(RESIDUAL_DIFFERENCES),
-                               "methods": {}}
-    md = ["| method | engine (curve simulator) | seeds | final return (mean +- SE) | wall s (all seeds) |",
-          "|---|---|---:|---:|---:|"]
+                               "methods": {}, "cpu_s": cpu}
+    md = ["| method | engine (curve simulator) | seeds | last step | return there (mean +- SE) | wall s | CPU s |",
+          "|---|---|---:|---:|---:|---:|---:|"]
+    cmp_md = ["| method | step | expectjax - sb3 | Welch t (df) | Welch p | bootstrap 95% CI |",
+              "|---|---:|---:|---:|---:|---:|"]
     csv = ["method,engine,seed,step,return"]
     for algo in a.algos:
         ct = curves_table(root, algo)
@@ -537,31 +575,36 @@ def cmd_report(a: Args) -> int:
         entry: Dict[str, Any] = {}
         fig_curves = {}
         for eng, c in ct.items():
-            finals = final_returns(c)
-            m, se = mean_se(finals)
+            last = c["steps"][-1]
+            vals = returns_at(c, last)
+            m, se = mean_se(vals)
             entry[eng] = {"steps": c["steps"], "per_seed": {str(k): v for k, v in c["per_seed"].items()},
-                          "final": finals.tolist(), "final_mean": m, "final_se": se, "wall_s": c["wall_s"],
+                          "last_step": last, "at_last_step": vals.tolist(), "mean": m, "se": se,
+                          "finished": c["finished"], "wall_s": c["wall_s"], "cpu_s": cpu.get(f"{eng} {algo}"),
                           "simulator": c["simulator"], **({"compile_s": c["compile_s"]} if "compile_s" in c else {}),
                           **({"eval_wall_s": c["eval_wall_s"]} if "eval_wall_s" in c else {})}
-            md.append(f"| {algo} | {eng} ({c['simulator']}) | {len(finals)} | {m:.0f} +- {se:.0f} | "
-                      f"{c['wall_s']:.0f} |")
-            for sd, vals in sorted(c["per_seed"].items()):
-                csv += [f"{algo},{eng},{sd},{st},{v}" for st, v in zip(c["steps"], vals)]
+            state = "" if c["finished"] else " (running)"
+            cs = cpu.get(f"{eng} {algo}")
+            md.append(f"| {algo} | {eng} ({c['simulator']}) | {len(vals)} | {last}{state} | {m:.0f} +- {se:.0f} | "
+                      f"{c['wall_s'] or float('nan'):.0f} | {'-' if cs is None else f'{cs:.0f}'} |")
+            for sd, v in sorted(c["per_seed"].items()):
+                csv += [f"{algo},{eng},{sd},{st},{x}" for st, x in zip(c["steps"], v)]
             mat = np.asarray([v for _, v in sorted(c["per_seed"].items())], np.float64)
             cm, cse = plots.mean_se(mat, axis=0)
-            fig_curves[f"{eng} on {c['simulator'].split(' (')[0]} (n={mat.shape[0]})"] = (c["steps"], cm, cse)
+            fig_curves[f"{eng}, evaluated on {c['simulator'].split(' (')[0]} (n={mat.shape[0]})"] = (c["steps"], cm, cse)
         if "sb3" in entry and "expectjax" in entry:
-            entry["expectjax_minus_sb3"] = compare(entry["expectjax"]["final"], entry["sb3"]["final"])
+            common = sorted(set(entry["sb3"]["steps"]) & set(entry["expectjax"]["steps"]))
+            if common:
+                step = common[-1]
+                c = compare(returns_at(ct["expectjax"], step), returns_at(ct["sb3"], step))
+                entry["expectjax_minus_sb3"] = {"step": step, **c}
+                cmp_md.append(f"| {algo} | {step} | {c['bootstrap']['diff']:.0f} | {c['welch']['t']:.2f} "
+                              f"({c['welch']['df']:.1f}) | {c['welch']['p']:.3f} | "
+                              f"[{c['bootstrap']['lo']:.0f}, {c['bootstrap']['hi']:.0f}] |")
         summary["methods"][algo] = entry
-        plots.learning_curves(fig_curves, title=f"Hopper, {algo}: deterministic evaluation, mean +- SE over seeds",
-                              ylabel="evaluation return", path=res / f"curves_{algo}.png")
-    md += ["", "| method | expectjax - sb3 (final, as measured) | Welch t (df) | Welch p | bootstrap 95% CI |",
-           "|---|---:|---:|---:|---:|"]
-    for algo, e in summary["methods"].items():
-        if "expectjax_minus_sb3" in e:
-            c = e["expectjax_minus_sb3"]
-            md.append(f"| {algo} | {c['bootstrap']['diff']:.0f} | {c['welch']['t']:.2f} ({c['welch']['df']:.1f}) | "
-                      f"{c['welch']['p']:.3f} | [{c['bootstrap']['lo']:.0f}, {c['bootstrap']['hi']:.0f}] |")
+        plots.learning_curves(fig_curves, title=f"Hopper, {algo}: deterministic evaluation returns, mean +- SE over seeds",
+                              ylabel="evaluation return (each side on its own simulator)", path=res / f"curves_{algo}.png")
+    md += ["", "Each side's evaluation on its own simulator, compared at the largest step both have:", "", *cmp_md]
     cross = root / "cross.json"
     if cross.exists():
         md += ["", *cross_table(json.loads(cross.read_text()), summary)]

@@ -104,12 +104,12 @@ def test_report_on_synthetic_results(tmp_path):
     assert peer_sb3.main(["report", f"root={tmp_path / 'runs'}", f"results={res}"]) == 0
     s = json.loads((res / "summary.json").read_text())
     td3 = s["methods"]["td3"]
-    assert td3["sb3"]["final_mean"] == pytest.approx(1100.0) and td3["expectjax"]["final_mean"] == pytest.approx(1600.0)
+    assert td3["sb3"]["mean"] == pytest.approx(1100.0) and td3["expectjax"]["mean"] == pytest.approx(1600.0)
     assert td3["expectjax_minus_sb3"]["bootstrap"]["diff"] == pytest.approx(500.0)
     assert td3["expectjax_minus_sb3"]["welch"]["p"] < 0.05
     assert s["methods"]["td3_single"]["expectjax_minus_sb3"]["welch"]["p"] > 0.5
     table = (res / "table.md").read_text()
-    assert "| td3 | sb3 (C MuJoCo (Gymnasium Hopper-v4)) | 3 | 1100 +- 58 |" in table and "pending" in table
+    assert "| td3 | sb3 (C MuJoCo (Gymnasium Hopper-v4)) | 3 | 50000 | 1100 +- 58 |" in table and "pending" in table
     assert (res / "curves_td3.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert len((res / "curves.csv").read_text().splitlines()) == 1 + 2 * (3 + 3 + 2 + 2)
 
@@ -118,3 +118,21 @@ def test_bad_arguments_exit_2(capsys):
     assert peer_sb3.main(["report", "algos=sac"]) == 2
     assert "accepted: td3, td3_single" in capsys.readouterr().err
     assert peer_sb3.main(["bogus"]) == 2
+
+
+def test_report_compares_a_running_engine_at_the_last_common_step(tmp_path):
+    _fake_results(tmp_path / "runs", {"td3": ([1000.0, 1200.0], [2000.0, 2400.0])})
+    e = tmp_path / "runs" / "expectjax" / "td3"
+    (e / "summary.json").unlink()  # still running: its evaluations at 25k only, one more being written
+    rows = [json.loads(x) for x in (e / "evals.jsonl").read_text().splitlines()]
+    (e / "evals.jsonl").write_text("\n".join(json.dumps(r) for r in rows[:3]) + "\n")
+    (e / "metrics.jsonl").write_text(json.dumps({"step": 25_000, "time": 42.0}) + "\n")
+    (tmp_path / "runs" / "cpu.log").write_text("1 7 30 /venv/python experiments/peer_sb3.py sb3 algos=td3 seeds=5 root=x\n"
+                                               "2 7 55 /venv/python experiments/peer_sb3.py sb3 algos=td3 seeds=5 root=x\n")
+    res = tmp_path / "res"
+    assert peer_sb3.main(["report", f"root={tmp_path / 'runs'}", f"results={res}", "algos=td3"]) == 0
+    s = json.loads((res / "summary.json").read_text())["methods"]["td3"]
+    assert s["expectjax"]["finished"] is False and s["expectjax"]["wall_s"] == 42.0
+    assert s["expectjax"]["last_step"] == 25_000 and s["sb3"]["last_step"] == 50_000 and s["sb3"]["cpu_s"] == 55.0
+    assert s["expectjax_minus_sb3"]["step"] == 25_000
+    assert s["expectjax_minus_sb3"]["bootstrap"]["diff"] == pytest.approx((1000.0 + 1200.0) / 2 - (500.0 + 600.0) / 2)
