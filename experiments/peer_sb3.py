@@ -48,6 +48,7 @@ RESULTS = REPO_ROOT / "experiments" / "results" / "peer_sb3_hopper"
 ALGOS = ("td3", "td3_single")  # method names: the engine's algo= values
 ENGINES = ("sb3", "expectjax")
 SIMS = ("mujoco", "mjx")  # C MuJoCo (Gymnasium), MJX
+CROSS_SEED = 20_000  # the cross step's episodes: reset keys split(key(CROSS_SEED), episodes), the same for every policy
 GYM_ENV = "Hopper-v4"
 ENGINE_ENV = "hopper"
 
@@ -168,6 +169,7 @@ class Args:
     learning_starts: Optional[int] = None
     eval_every: Optional[int] = None
     sims: List[str] = dataclasses.field(default_factory=lambda: ["mujoco", "mjx"])  # cross step: simulators to score on
+    sides: List[str] = dataclasses.field(default_factory=lambda: list(ENGINES))  # cross step: whose policies to score
 
 
 def parse_args(argv: Sequence[str]) -> Args:
@@ -181,6 +183,9 @@ def parse_args(argv: Sequence[str]) -> Args:
     bad = [x for x in a.algos if x not in ALGOS]
     if bad:
         raise ArgError(f"unknown algos {bad}; accepted: {', '.join(ALGOS)}")
+    bad = [x for x in a.sides if x not in ENGINES]
+    if bad:
+        raise ArgError(f"unknown sides {bad}; accepted: {', '.join(ENGINES)}")
     bad = [x for x in a.sims if x not in SIMS]
     if bad:
         raise ArgError(f"unknown sims {bad}; accepted: {', '.join(SIMS)}")
@@ -486,9 +491,11 @@ def mjx_scores(weights: List[Dict[str, np.ndarray]], episodes: int, seed: int) -
 def cmd_cross(a: Args) -> int:
     """The 2x2 table's cells: every final policy of both sides scored on C MuJoCo and on MJX.
 
-    With ``expectjax.cross_engine`` in the checkout its ``mujoco_returns`` / ``mjx_returns``
-    score them; without it, this script's own scorers: Gymnasium Hopper-v4 (the simulator of the
-    SB3 curves, :func:`gym_eval`) and the engine's MJX evaluator (:func:`mjx_scores`)."""
+    C MuJoCo: ``expectjax.cross_engine.mujoco_returns`` where the checkout has it (Gymnasium's
+    Hopper-v4 started from the engine's reset states of ``split(key(CROSS_SEED), episodes)``),
+    else :func:`gym_eval` (Gymnasium's own resets). MJX: :func:`mjx_scores`, every policy in one
+    vmapped rollout from those same reset states (what ``cross_engine.mjx_returns`` computes for
+    one policy, without its one compile per policy). Every policy plays the same episodes."""
     try:
         from expectjax import cross_engine
     except ImportError:
@@ -496,44 +503,44 @@ def cmd_cross(a: Args) -> int:
     root = Path(a.root)
     policies = []  # (algo, trained_on, seed, weights)
     for algo in a.algos:
-        for r in read_sb3(root, algo):
+        for r in (read_sb3(root, algo) if "sb3" in a.sides else ()):
             policies.append((algo, "sb3", r["seed"], dict(np.load(root / "sb3" / algo / f"actor_seed{r['seed']}.npz"))))
         folder = root / "expectjax" / algo
-        if (folder / "summary.json").exists():
+        if "expectjax" in a.sides and (folder / "summary.json").exists():
             policies += [(algo, "expectjax", e["seed"], e["weights"]) for e in engine_actors(folder)]
     if not policies:
         print(f"cross: no finished runs under {root}", file=sys.stderr)
         return 2
     rows = []
     t0 = time.time()
-    if cross_engine is not None:
-        from expectjax import config as config_lib
-        from expectjax.envs.registry import make_env
-
-        scorer = "expectjax.cross_engine"
-        env = make_env(config_lib.make(env=ENGINE_ENV))
+    scorer = {"mujoco": "expectjax.cross_engine.mujoco_returns" if cross_engine is not None else "peer_sb3.gym_eval",
+              "mjx": "peer_sb3.mjx_scores (expectjax.evaluate.make_evaluator)"}
+    if "mujoco" in a.sims:
         for algo, tr, seed, w in policies:
-            for sim, fn, pol in (("mujoco", cross_engine.mujoco_returns, mlp_actor_numpy(w)),
-                                 ("mjx", cross_engine.mjx_returns, mlp_actor_jax(w))):
-                if sim not in a.sims:
-                    continue
-                rets = np.asarray(fn(pol, env, a.episodes, 20_000 + seed), np.float64).reshape(-1)
-                rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": sim,
-                             "mean": float(rets.mean()), "returns": rets.tolist()})
-    else:
-        scorer = "peer_sb3 (Gymnasium Hopper-v4 episodes; expectjax.evaluate.make_evaluator on MJX)"
-        for algo, tr, seed, w in policies if "mujoco" in a.sims else ():
-            rets = gym_eval(mlp_actor_numpy(w), a.episodes, 20_000)
-            rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mujoco",
+            if cross_engine is not None:  # the engine's initial states written into C MuJoCo: the MJX episodes' starts
+                rets = np.asarray(cross_engine.mujoco_returns(mlp_actor_numpy(w), ENGINE_ENV, a.episodes, CROSS_SEED),
+                                  np.float64).reshape(-1).tolist()
+            else:  # Gymnasium's own reset noise
+                rets = gym_eval(mlp_actor_numpy(w), a.episodes, CROSS_SEED)
+            rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mujoco", "scorer": scorer["mujoco"],
                          "mean": float(np.mean(rets)), "returns": rets})
-        if "mjx" in a.sims:
-            for (algo, tr, seed, w), m in zip(policies, mjx_scores([p[3] for p in policies], a.episodes, 20_000)):
-                rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mjx",
-                             "mean": float(m.mean()), "returns": m.tolist()})
-    _write_json(root / "cross.json", {"episodes": a.episodes, "scorer": scorer, "sims": list(a.sims),
-                                      "wall_s": round(time.time() - t0, 1),
-                                      "rows": rows})
-    print(f"wrote {root / 'cross.json'} ({len(rows)} cells, scorer: {scorer}, {time.time() - t0:.0f} s)")
+    if "mjx" in a.sims:  # all policies in one program (cross_engine.mjx_returns compiles one per policy)
+        for (algo, tr, seed, w), m in zip(policies, mjx_scores([p[3] for p in policies], a.episodes, CROSS_SEED)):
+            rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mjx", "scorer": scorer["mjx"],
+                         "mean": float(m.mean()), "returns": m.tolist()})
+    # merged into an existing cross.json: a cell scored again replaces its old row
+    path = root / "cross.json"
+    old = json.loads(path.read_text()) if path.exists() else {"rows": []}
+    if old.get("episodes", a.episodes) != a.episodes:
+        print(f"cross: {path} has {old['episodes']} episodes per cell, not {a.episodes}: remove it or match it",
+              file=sys.stderr)
+        return 2
+    cell = lambda r: (r["algo"], r["trained_on"], r["seed"], r["scored_on"])  # noqa: E731
+    new = {cell(r) for r in rows}
+    rows = [r for r in old["rows"] if cell(r) not in new] + rows
+    _write_json(path, {"episodes": a.episodes, "seed": CROSS_SEED, "rows": rows,
+                       "wall_s": round(old.get("wall_s", 0.0) + time.time() - t0, 1)})
+    print(f"wrote {path} ({len(new)} cells scored, {len(rows)} in all; {time.time() - t0:.0f} s)")
     return 0
 
 
