@@ -170,6 +170,7 @@ class Args:
     eval_every: Optional[int] = None
     sims: List[str] = dataclasses.field(default_factory=lambda: ["mujoco", "mjx"])  # cross step: simulators to score on
     sides: List[str] = dataclasses.field(default_factory=lambda: list(ENGINES))  # cross step: whose policies to score
+    rescore: bool = False  # cross step: score again the cells cross.json already has (else skipped)
 
 
 def parse_args(argv: Sequence[str]) -> Args:
@@ -511,24 +512,6 @@ def cmd_cross(a: Args) -> int:
     if not policies:
         print(f"cross: no finished runs under {root}", file=sys.stderr)
         return 2
-    rows = []
-    t0 = time.time()
-    scorer = {"mujoco": "expectjax.cross_engine.mujoco_returns" if cross_engine is not None else "peer_sb3.gym_eval",
-              "mjx": "peer_sb3.mjx_scores (expectjax.evaluate.make_evaluator)"}
-    if "mujoco" in a.sims:
-        for algo, tr, seed, w in policies:
-            if cross_engine is not None:  # the engine's initial states written into C MuJoCo: the MJX episodes' starts
-                rets = np.asarray(cross_engine.mujoco_returns(mlp_actor_numpy(w), ENGINE_ENV, a.episodes, CROSS_SEED),
-                                  np.float64).reshape(-1).tolist()
-            else:  # Gymnasium's own reset noise
-                rets = gym_eval(mlp_actor_numpy(w), a.episodes, CROSS_SEED)
-            rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mujoco", "scorer": scorer["mujoco"],
-                         "mean": float(np.mean(rets)), "returns": rets})
-    if "mjx" in a.sims:  # all policies in one program (cross_engine.mjx_returns compiles one per policy)
-        for (algo, tr, seed, w), m in zip(policies, mjx_scores([p[3] for p in policies], a.episodes, CROSS_SEED)):
-            rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mjx", "scorer": scorer["mjx"],
-                         "mean": float(m.mean()), "returns": m.tolist()})
-    # merged into an existing cross.json: a cell scored again replaces its old row
     path = root / "cross.json"
     old = json.loads(path.read_text()) if path.exists() else {"rows": []}
     if old.get("episodes", a.episodes) != a.episodes:
@@ -536,6 +519,26 @@ def cmd_cross(a: Args) -> int:
               file=sys.stderr)
         return 2
     cell = lambda r: (r["algo"], r["trained_on"], r["seed"], r["scored_on"])  # noqa: E731
+    have = set() if a.rescore else {cell(r) for r in old["rows"]}
+    todo = {sim: [p for p in policies if (p[0], p[1], p[2], sim) not in have] for sim in a.sims}
+    rows = []
+    t0 = time.time()
+    scorer = {"mujoco": "expectjax.cross_engine.mujoco_returns" if cross_engine is not None else "peer_sb3.gym_eval",
+              "mjx": "peer_sb3.mjx_scores (expectjax.evaluate.make_evaluator)"}
+    if "mujoco" in a.sims:
+        for algo, tr, seed, w in todo["mujoco"]:
+            if cross_engine is not None:  # the engine's initial states written into C MuJoCo: the MJX episodes' starts
+                rets = np.asarray(cross_engine.mujoco_returns(mlp_actor_numpy(w), ENGINE_ENV, a.episodes, CROSS_SEED),
+                                  np.float64).reshape(-1).tolist()
+            else:  # Gymnasium's own reset noise
+                rets = gym_eval(mlp_actor_numpy(w), a.episodes, CROSS_SEED)
+            rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mujoco", "scorer": scorer["mujoco"],
+                         "mean": float(np.mean(rets)), "returns": rets})
+    if "mjx" in a.sims and todo["mjx"]:  # all policies in one program (cross_engine.mjx_returns compiles one per policy)
+        for (algo, tr, seed, w), m in zip(todo["mjx"], mjx_scores([p[3] for p in todo["mjx"]], a.episodes, CROSS_SEED)):
+            rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mjx", "scorer": scorer["mjx"],
+                         "mean": float(m.mean()), "returns": m.tolist()})
+    # merged into cross.json: a cell scored again replaces its old row
     new = {cell(r) for r in rows}
     rows = [r for r in old["rows"] if cell(r) not in new] + rows
     _write_json(path, {"episodes": a.episodes, "seed": CROSS_SEED, "rows": rows,

@@ -136,3 +136,25 @@ def test_report_compares_a_running_engine_at_the_last_common_step(tmp_path):
     assert s["expectjax"]["last_step"] == 25_000 and s["sb3"]["last_step"] == 50_000 and s["sb3"]["cpu_s"] == 55.0
     assert s["expectjax_minus_sb3"]["step"] == 25_000
     assert s["expectjax_minus_sb3"]["bootstrap"]["diff"] == pytest.approx((1000.0 + 1200.0) / 2 - (500.0 + 600.0) / 2)
+
+
+def test_cross_scores_saved_actors_on_c_mujoco_and_merges(tmp_path, capsys):
+    """The cross step on a saved (random, [8, 8]) actor, C MuJoCo only: a second call skips the
+    scored cell, and the report shows the cross table."""
+    _fake_results(tmp_path / "runs", {"td3": ([1000.0, 1200.0], [2000.0, 2400.0])})
+    (tmp_path / "runs" / "expectjax" / "td3" / "summary.json").unlink()  # the engine side not finished: SB3 only
+    rng = np.random.default_rng(0)
+    for seed in (0, 1):
+        w = {"W0": rng.normal(0, 0.3, (11, 8)), "b0": np.zeros(8), "W1": rng.normal(0, 0.3, (8, 8)), "b1": np.zeros(8),
+             "W2": rng.normal(0, 0.3, (8, 3)), "b2": np.zeros(3)}
+        np.savez(tmp_path / "runs" / "sb3" / "td3" / f"actor_seed{seed}.npz", **{k: v.astype(np.float32) for k, v in w.items()})
+    args = ["cross", f"root={tmp_path / 'runs'}", "algos=td3", "episodes=2", "sims=mujoco"]
+    assert peer_sb3.main(args) == 0
+    cross = json.loads((tmp_path / "runs" / "cross.json").read_text())
+    assert [(r["trained_on"], r["seed"], r["scored_on"], len(r["returns"])) for r in cross["rows"]] == [
+        ("sb3", 0, "mujoco", 2), ("sb3", 1, "mujoco", 2)]
+    assert all(np.isfinite(r["mean"]) and r["mean"] > 0 for r in cross["rows"])  # healthy reward 1 per step
+    assert peer_sb3.main(args) == 0 and "0 cells scored, 2 in all" in capsys.readouterr().out
+    assert peer_sb3.main(args[:-2] + ["episodes=3"]) == 2  # a different protocol is refused
+    assert peer_sb3.main(["report", f"root={tmp_path / 'runs'}", f"results={tmp_path / 'res'}", "algos=td3"]) == 0
+    assert "| td3 | sb3 |" in (tmp_path / "res" / "table.md").read_text()
