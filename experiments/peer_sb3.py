@@ -612,8 +612,8 @@ def cmd_report(a: Args) -> int:
                               f"({c['welch']['df']:.1f}) | {c['welch']['p']:.3f} | "
                               f"[{c['bootstrap']['lo']:.0f}, {c['bootstrap']['hi']:.0f}] |")
         summary["methods"][algo] = entry
-        plots.learning_curves(fig_curves, title=f"Hopper, {algo}: deterministic evaluation returns, mean +- SE over seeds",
-                              ylabel="evaluation return (each side on its own simulator)", path=res / f"curves_{algo}.png")
+        plots.learning_curves(fig_curves, title=f"Hopper, {algo}: mean +- SE over seeds",
+                              ylabel="deterministic evaluation return", path=res / f"curves_{algo}.png")
     md += ["", "Each side's evaluation on its own simulator, compared at the largest step both have:", "", *cmp_md]
     cross = root / "cross.json"
     if cross.exists():
