@@ -109,6 +109,7 @@ def engine_overrides(algo: str, seeds: int, out: str, s: Dict[str, Any] = SETTIN
         f"target_noise={s['target_noise']}", f"target_noise_clip={s['target_noise_clip']}",
         f"expl_noise={s['expl_noise']}", f"init={s['init']}",
         f"eval_every={s['eval_every']}", f"eval_episodes={s['eval_episodes']}", f"chunk_steps={s['eval_every']}",
+        "eval=true",  # eval_every skips the last step: the final policy's episodes go to eval.json
         "ckpt_every=0", "tensorboard=false", "progress=false", f"out={out}",
     ]
 
@@ -380,11 +381,28 @@ def read_engine(root: Path, algo: str) -> Optional[Dict[str, Any]]:
     curves = {sd: sorted(((r["step"], r["nominal"]) for r in rows if r["seed"] == sd)) for sd in seeds}
     n = min(len(c) for c in curves.values())  # an evaluation being written: its complete steps only
     curves = {sd: c[:n] for sd, c in curves.items()}
+    final_source = None
+    if summary is not None and n and curves[seeds[0]][-1][0] < summary.get("steps_per_run", 0):
+        # eval_every leaves out the last step: the final policy's MJX score from eval.json (eval=true),
+        # else from the cross step's MJX cells (the same final parameters, the cross step's episodes)
+        last = summary.get("steps_per_run", 0)
+        final = {}
+        if (folder / "eval.json").exists():
+            final = {r["seed"]: r["nominal"]["mean"] for r in json.loads((folder / "eval.json").read_text())["runs"]}
+            final_source = "eval.json"
+        elif (root / "cross.json").exists():
+            final = {r["seed"]: r["mean"] for r in json.loads((root / "cross.json").read_text())["rows"]
+                     if r["algo"] == algo and r["trained_on"] == "expectjax" and r["scored_on"] == "mjx"}
+            final_source = "cross.json (MJX cells)"
+        if set(final) >= set(seeds):
+            curves = {sd: c + [(last, final[sd])] for sd, c in curves.items()}
+        else:
+            final_source = None
     wall = summary.get("wall_s") if summary else None
     if wall is None and (folder / "metrics.jsonl").exists():
         lines = (folder / "metrics.jsonl").read_text().splitlines()
         wall = json.loads(lines[-1])["time"] if lines else None
-    return {"folder": str(folder), "summary": summary, "curves": curves, "wall_s": wall}
+    return {"folder": str(folder), "summary": summary, "curves": curves, "wall_s": wall, "final_source": final_source}
 
 
 def curves_table(root: Path, algo: str) -> Dict[str, Dict[str, Any]]:
@@ -402,6 +420,7 @@ def curves_table(root: Path, algo: str) -> Dict[str, Dict[str, Any]]:
         out["expectjax"] = {"steps": steps, "per_seed": {sd: [v for _, v in c] for sd, c in en["curves"].items()},
                             "wall_s": en["wall_s"], "finished": en["summary"] is not None,
                             "compile_s": (en["summary"] or {}).get("first_chunk_s (compile + 1 chunk)"),
+                            "final_point_source": en["final_source"],
                             "simulator": "MJX (float32)"}
     return out
 
@@ -592,8 +611,11 @@ def cmd_report(a: Args) -> int:
                           "last_step": last, "at_last_step": vals.tolist(), "mean": m, "se": se,
                           "finished": c["finished"], "wall_s": c["wall_s"], "cpu_s": cpu.get(f"{eng} {algo}"),
                           "simulator": c["simulator"], **({"compile_s": c["compile_s"]} if "compile_s" in c else {}),
-                          **({"eval_wall_s": c["eval_wall_s"]} if "eval_wall_s" in c else {})}
+                          **({"eval_wall_s": c["eval_wall_s"]} if "eval_wall_s" in c else {}),
+                          **({"final_point_source": c["final_point_source"]} if c.get("final_point_source") else {})}
             state = "" if c["finished"] else " (running)"
+            if (c.get("final_point_source") or "").startswith("cross"):
+                state = " (cross step's MJX episodes)"
             cs = cpu.get(f"{eng} {algo}")
             md.append(f"| {algo} | {eng} ({c['simulator']}) | {len(vals)} | {last}{state} | {m:.0f} +- {se:.0f} | "
                       f"{c['wall_s'] or float('nan'):.0f} | {'-' if cs is None else f'{cs:.0f}'} |")
