@@ -671,6 +671,19 @@ def cross_table(cross: Dict[str, Any], summary: Dict[str, Any]) -> List[str]:
             a, b = cells[("expectjax", sim)], cells[("sb3", sim)]
             if len(a) > 1 and len(b) > 1:
                 summary["cross"][algo][sim] = compare(a, b)
+    md += ["", "Per policy, MJX minus C MuJoCo from the same initial states (mean +- SE over policies; largest |difference|):",
+           "", "| method | trained by | policies | MJX - C MuJoCo | max abs |", "|---|---|---:|---:|---:|"]
+    summary["cross_sim_gap"] = {}
+    for algo in sorted({r["algo"] for r in rows}):
+        for tr in ENGINES:
+            by = {sim: {r["seed"]: r["mean"] for r in rows if r["algo"] == algo and r["trained_on"] == tr
+                        and r["scored_on"] == sim} for sim in ("mujoco", "mjx")}
+            both = sorted(set(by["mujoco"]) & set(by["mjx"]))
+            if both:
+                d = np.asarray([by["mjx"][sd] - by["mujoco"][sd] for sd in both])
+                m, se = mean_se(d)
+                summary["cross_sim_gap"][f"{algo} {tr}"] = {"seeds": both, "mjx_minus_mujoco": d.tolist()}
+                md.append(f"| {algo} | {tr} | {len(both)} | {m:.1f} +- {se:.1f} | {np.abs(d).max():.1f} |")
     md += ["", "| method | scored on | expectjax - sb3 | Welch p | bootstrap 95% CI |", "|---|---|---:|---:|---:|"]
     for algo, d in summary["cross"].items():
         for sim, c in d.items():
