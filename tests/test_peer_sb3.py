@@ -158,3 +158,18 @@ def test_cross_scores_saved_actors_on_c_mujoco_and_merges(tmp_path, capsys):
     assert peer_sb3.main(args[:-2] + ["episodes=3"]) == 2  # a different protocol is refused
     assert peer_sb3.main(["report", f"root={tmp_path / 'runs'}", f"results={tmp_path / 'res'}", "algos=td3"]) == 0
     assert "| td3 | sb3 |" in (tmp_path / "res" / "table.md").read_text()
+
+
+def test_engine_final_point_from_the_cross_step(tmp_path):
+    """eval_every leaves out the last step: the report takes the final policies' MJX cells."""
+    _fake_results(tmp_path / "runs", {"td3": ([1000.0, 1200.0], [2000.0, 2400.0])})
+    e = tmp_path / "runs" / "expectjax" / "td3"
+    (e / "summary.json").write_text(json.dumps({"wall_s": 20.0, "steps_per_run": 75_000}))
+    rows = [{"algo": "td3", "trained_on": "expectjax", "seed": s, "scored_on": "mjx", "mean": v, "returns": [v]}
+            for s, v in ((0, 3000.0), (1, 3100.0))]
+    (tmp_path / "runs" / "cross.json").write_text(json.dumps({"episodes": 1, "rows": rows}))
+    res = tmp_path / "res"
+    assert peer_sb3.main(["report", f"root={tmp_path / 'runs'}", f"results={res}", "algos=td3"]) == 0
+    s = json.loads((res / "summary.json").read_text())["methods"]["td3"]["expectjax"]
+    assert s["steps"] == [25_000, 50_000, 75_000] and s["at_last_step"] == [3000.0, 3100.0]
+    assert s["final_point_source"].startswith("cross.json")
