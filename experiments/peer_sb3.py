@@ -15,9 +15,9 @@ Subcommands (``key=value`` arguments after the subcommand)::
     # engine side: python -m expectjax.run, all seeds of one algo in one program; evaluation
     # every eval_every steps on MJX (evals.jsonl)
     python experiments/peer_sb3.py engine algos=td3,td3_single seeds=5 root=/work/peer_runs
-    # cross-engine scores of the final policies (engine policies on C MuJoCo, SB3 actors on
-    # MJX): needs expectjax.cross_engine (mujoco_returns, mjx_returns)
-    python experiments/peer_sb3.py cross root=/work/peer_runs
+    # the final policies of both sides on both simulators from the same initial states
+    # (C MuJoCo: expectjax.cross_engine.mujoco_returns; MJX: one vmapped rollout of all policies)
+    python experiments/peer_sb3.py cross root=/work/peer_runs episodes=10
     # statistics, figures, tables: experiments/results/peer_sb3_hopper/
     python experiments/peer_sb3.py report root=/work/peer_runs
     python experiments/peer_sb3.py settings      # the table and both translations
