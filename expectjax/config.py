@@ -32,7 +32,7 @@ class _Common:
     seed: int = 0  # first seed
     steps: int = 1_000_000  # env steps per run
     dr: bool = False  # domain randomisation: omega ~ U(set) at every episode reset (robust sets only)
-    preset: str = "paper"  # paper | smoke: defaults applied before the other overrides
+    preset: Optional[str] = None  # paper | smoke | m2td3 | sac: defaults applied before the other overrides (none given: the algo family's reference preset, see FAMILY_PRESETS; config.json records the one applied)
     # --- TD3 hyperparameters (the paper's appendix table) -------------------------------
     num_envs: int = 1  # env slots per run; each iteration collects train_freq transitions in total
     actor_lr: float = 3e-4
@@ -89,34 +89,47 @@ class Config(*reversed(algos_lib.field_classes()), _Common):
     (``expectjax.algos.REGISTRY``), in registry order."""
 
 
-def _smoke() -> dict[str, Any]:
-    """Learns something on a CPU in a few minutes: hopper, small nets, short warm-up."""
-    return dict(
-        env="hopper",
-        steps=30_000,
-        num_envs=10,
-        learning_starts=5_000,
-        train_freq=100,
-        gradient_steps=100,
-        batch_size=128,
-        buffer_size=30_000,
-        hidden=[64, 64],
-        chunk_steps=5_000,
-        ckpt_every=0,
-        actor_lr=1e-3,
-        critic_lr=1e-3,
-    )
-
-
 def _paper() -> dict[str, Any]:
     """The paper's setup: the Config defaults (its appendix table and TD3's constants) and
     PyTorch's layer initialisation, which its baseline code (SB3) uses."""
     return dict(init="torch")
 
 
-PRESETS: dict[str, Callable[[], dict[str, Any]]] = {"paper": _paper, "smoke": _smoke}
+_REFERENCE_PRESETS: dict[str, Callable[[], dict[str, Any]]] = {"paper": _paper}
 for _entry in algos_lib.REGISTRY:
-    PRESETS.update(_entry.presets)
+    _REFERENCE_PRESETS.update(_entry.presets)
+
+
+def _smoke(algo: str) -> dict[str, Any]:
+    """A run that learns something on a CPU in minutes: the algo family's reference preset with
+    its smoke overrides on top (``Entry.smoke``: sizes and budgets; the family's update rules stay)."""
+    entry = algos_lib.get(algo)
+    return {**_REFERENCE_PRESETS[entry.default_preset](), **entry.smoke()}
+
+
+# preset= name -> (algo -> overrides); every name but smoke ignores the algo
+PRESETS: dict[str, Callable[[str], dict[str, Any]]] = {"paper": lambda algo: _paper(), "smoke": _smoke}
+for _name, _fn in _REFERENCE_PRESETS.items():
+    PRESETS.setdefault(_name, lambda algo, _fn=_fn: _fn())
+# the preset applied when the command line names none: each algo family's reference settings
+FAMILY_PRESETS: dict[str, str] = {n: e.default_preset for e in algos_lib.REGISTRY for n in e.names}
+
+
+def default_preset(algo: str) -> str:
+    """The preset ``algo`` gets when none is named (``paper`` for an unknown algo, which
+    :func:`validate` then refuses)."""
+    return FAMILY_PRESETS.get(algo, "paper")
+
+
+def preset_overrides(preset: str, algo: str) -> dict[str, Any]:
+    """The overrides ``preset`` applies for ``algo`` (before the command line's own)."""
+    if preset not in PRESETS:
+        raise ConfigError(f"preset={preset!r} is not known; accepted: {', '.join(PRESETS)}")
+    if preset == "smoke" and algo not in FAMILY_PRESETS:
+        raise ConfigError(f"algo={algo!r} is not known; accepted: {', '.join(ALGOS)}")
+    return PRESETS[preset](algo)
+
+
 FIELDS = tuple(f.name for f in dataclasses.fields(Config))
 
 
@@ -193,17 +206,25 @@ def parse_dotlist(args, schema, *, error=ConfigError, example="env=hopper3 alpha
 def parse(args: list[str] | tuple[str, ...] = ()) -> Config:
     """Builds a validated Config from ``key=value`` strings (preset first, then the rest).
 
+    The preset is the one named by ``preset=``, else the algo family's reference preset
+    (:data:`FAMILY_PRESETS`: the TD3 family ``paper``, M2TD3 ``m2td3``, the SAC family ``sac``);
+    ``preset=smoke`` is the family's reference preset with its smoke overrides on top. The
+    Config's ``preset`` field holds the name applied.
+
     Pure: no JAX backend starts and MJX is not imported; the device count (``devices=N``) is
     checked when the run starts (:func:`expectjax.sharding.check_device_count`)."""
     args = check_dotlist(args, FIELDS, ConfigError, "env=hopper3 alpha=0.3")
-    preset = "paper"
+    algo, preset = Config.algo, None
     for a in args:
-        if a.startswith("preset="):
-            preset = a.split("=", 1)[1]
-    if preset not in PRESETS:
-        raise ConfigError(f"preset={preset!r} is not known; accepted: {', '.join(PRESETS)}")
-    preset_args = [f"{k}={_dump(v)}" for k, v in PRESETS[preset]().items()]
-    config: Config = parse_dotlist(args, Config, base=preset_args)
+        key, _, value = a.partition("=")
+        if key == "algo":
+            algo = value
+        elif key == "preset":
+            preset = value
+    if preset in (None, "null", ""):  # none named: the algo family's reference preset
+        preset = default_preset(algo)
+    preset_args = [f"{k}={_dump(v)}" for k, v in preset_overrides(preset, algo).items()] + [f"preset={preset}"]
+    config: Config = parse_dotlist([a for a in args if not a.startswith("preset=")], Config, base=preset_args)
     validate(config)
     return config
 
@@ -214,6 +235,8 @@ def from_dict(d: dict[str, Any]) -> Config:
     if unknown:
         raise ConfigError(f"unknown keys {sorted(unknown)}; accepted keys: {', '.join(FIELDS)}")
     config = Config(**d)
+    if config.preset is None:  # a hand-written dict without it: name the family's (no overrides are applied here)
+        config.preset = default_preset(config.algo)
     validate(config)
     return config
 

@@ -30,6 +30,8 @@ class Entry:
     keys: Optional[type] = None  # a dataclass of the config keys only this algorithm reads (with defaults)
     validate: Callable[[Any], None] = _no_check  # (Config) -> None; raises ConfigError naming the key
     presets: Mapping[str, Callable[[], dict]] = dataclasses.field(default_factory=dict)  # preset= name -> overrides
+    default_preset: str = "paper"  # the preset applied when the command line names none: the family's reference settings
+    smoke: Callable[[], dict] = dict  # preset=smoke: overrides applied on top of default_preset (sizes and budgets)
 
 
 def changed_keys(keys: type, c) -> list[str]:
@@ -92,12 +94,23 @@ def _validate_td3(c) -> None:
         )
 
 
+def _td3_smoke() -> dict:
+    """Learns something on a CPU in a few minutes: hopper, small nets, short warm-up, ten env
+    slots sharing the iteration's 100 transitions (update-to-data ratio 1, as the paper's); the
+    learning rates 1e-3 and batch 128 instead of the table's, and flax's initialisation."""
+    return dict(env="hopper", steps=30_000, num_envs=10, learning_starts=5_000, train_freq=100, gradient_steps=100,
+                batch_size=128, buffer_size=30_000, hidden=[64, 64], chunk_steps=5_000, ckpt_every=0,
+                actor_lr=1e-3, critic_lr=1e-3, init="flax")
+
+
 TD3_FAMILY = Entry(
     names=("td3", "td3_single", "expectrl", "auto"),
     module="expectjax.algos.td3",
     summary="td3 (twin critics) | td3_single (one critic, L2) | expectrl (one critic, expectile) | auto (AutoExpectRL)",
     keys=TD3Keys,
     validate=_validate_td3,
+    default_preset="paper",  # expectjax.config: the paper's appendix table
+    smoke=_td3_smoke,
 )
 
 # ------------------------------------------------------------------------------- M2TD3
@@ -154,6 +167,13 @@ def _m2td3_preset() -> dict:
                 target_noise_clip=0.5, num_envs=1, train_freq=100, gradient_steps=100, init="torch")
 
 
+def _small_budget(env: str) -> dict:
+    """preset=smoke's sizes and budgets for the M2TD3 and SAC families, on top of their reference
+    preset (whose update rules, learning rates, batch and env slots stay)."""
+    return dict(env=env, steps=30_000, learning_starts=5_000, buffer_size=30_000, hidden=[64, 64], chunk_steps=5_000,
+                ckpt_every=0)
+
+
 M2TD3 = Entry(
     names=("m2td3", "soft_m2td3"),
     module="expectjax.algos.m2td3",
@@ -161,6 +181,8 @@ M2TD3 = Entry(
     keys=M2TD3Keys,
     validate=_validate_m2td3,
     presets={"m2td3": _m2td3_preset},
+    default_preset="m2td3",
+    smoke=lambda: _small_budget("hopper1"),  # M2TD3 needs an uncertainty set
 )
 
 # ------------------------------------------------------------------------------- SAC family
@@ -184,11 +206,15 @@ def _validate_sac(c) -> None:
 
 
 def _sac_preset() -> dict:
-    """SB3's SAC defaults for MuJoCo: one learning rate 3e-4, batch 256, a 1e6 buffer, 10k warm-up
-    steps, tau 0.005, gamma 0.99, one gradient step per env step (train_freq 1), [256, 256],
-    PyTorch's nn.Linear initialisation."""
+    """The SAC family's reference settings: rl-baselines3-zoo's MuJoCo entry (hyperparams/sac.yml,
+    ``mujoco-defaults``: ``learning_starts: 10000``, every other key SB3's default) on SB3's SAC
+    defaults (stable_baselines3/sac/sac.py, ``SAC.__init__``: learning_rate 3e-4 for actor, critics
+    and temperature, buffer_size 1e6, batch_size 256, tau 0.005, gamma 0.99, train_freq 1,
+    gradient_steps 1, ent_coef 'auto' starting at 1.0, target_entropy 'auto' = -dim(A); the
+    MlpPolicy's net_arch [256, 256]; PyTorch's nn.Linear initialisation) and one env. SB3's own
+    ``learning_starts`` default is 100; the 10k warm-up is the zoo's."""
     return dict(actor_lr=3e-4, critic_lr=3e-4, batch_size=256, buffer_size=1_000_000, learning_starts=10_000,
-                tau=0.005, gamma=0.99, train_freq=1, gradient_steps=1, hidden=[256, 256], init="torch")
+                tau=0.005, gamma=0.99, train_freq=1, gradient_steps=1, num_envs=1, hidden=[256, 256], init="torch")
 
 
 SAC_FAMILY = Entry(
@@ -198,6 +224,8 @@ SAC_FAMILY = Entry(
     keys=SACKeys,
     validate=_validate_sac,
     presets={"sac": _sac_preset},
+    default_preset="sac",
+    smoke=lambda: _small_budget("hopper"),
 )
 
 REGISTRY: tuple[Entry, ...] = (TD3_FAMILY, M2TD3, SAC_FAMILY)
