@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import Compiled, toy_config
+from expectjax.toy import PointMass
 from expectjax import replay
 from expectjax.algos import m2td3
 
@@ -86,7 +87,7 @@ def test_critic_target_with_omega_smoothing(toy_m2td3, trained):
     nobs, om = np.asarray(b.next_obs, np.float64), np.asarray(b.omega, np.float64)
     a2 = np.clip(np_mu(ls.actor_targ, nobs) + eps_a, -1, 1)
     om2 = np.clip(om + eps_w, lo, hi)
-    assert (om2 != om).mean() > 0.9 and ((om2 == lo) | (om2 == hi)).any() is not None
+    assert (om2 != om).mean() > 0.9 and ((om2 == lo) | (om2 == hi)).any()  # the smoothing's clip to the set acts
     q = np.minimum(np_q(ls.critic_targ, 0, nobs, a2, om2), np_q(ls.critic_targ, 1, nobs, a2, om2))
     expect = np.asarray(b.rew) + c.gamma * (1 - term) * q
     np.testing.assert_allclose(y, expect, rtol=2e-5, atol=2e-5)
@@ -132,6 +133,14 @@ def test_actor_step_moves_the_right_parameters(toy_m2td3, trained):
           - np_q(ls.critic, 0, obs, a, np.full((64, 1), om[k, 0] - h)).mean()) / (2 * h)
     step = np_omega_hat(new.logits, lo, hi)[k, 0] - om[k, 0]
     assert np.sign(step) == -np.sign(dq)
+    # ... by Adam at m2td3_omega_lr (3e-4 here, the actor's 1e-3: a mix-up fails) from W_{k*}'s own moments
+    import optax
+    assert c.m2td3_omega_lr != c.actor_lr
+    a_sg = jnp.asarray(a, jnp.float32)
+    g_w = jax.grad(lambda w: jnp.mean(parts.critic.apply(take(ls.critic, 0), b.obs, a_sg, jnp.broadcast_to(
+        m2td3.omega_hat(w, parts.lo, parts.hi), (64, 1)))[:, 0]))(ls.logits[k])
+    upd_w, _ = optax.adam(c.m2td3_omega_lr).update(g_w, take(ls.logits_opt, k), ls.logits[k])
+    np.testing.assert_allclose(new.logits[k], ls.logits[k] + upd_w, rtol=1e-5, atol=1e-7)
     # simultaneous: the actor's step is Adam's first step on the gradient at the pre-update omega-hat
     assert same(new.critic, ls.critic)
     assert not same(new.actor, ls.actor)
@@ -139,7 +148,6 @@ def test_actor_step_moves_the_right_parameters(toy_m2td3, trained):
     g = jax.grad(lambda prm: -jnp.mean(parts.critic.apply(take(ls.critic, 0), b.obs,
                                                           toy_m2td3.trainer.act(prm, b.obs, 0),
                                                           jnp.broadcast_to(w_pre, (64, 1)))[:, 0]))(ls.actor)
-    import optax
     tx = optax.adam(c.actor_lr)
     upd, _ = tx.update(g, ls.actor_opt, ls.actor)
     for x, y in zip(leaves(new.actor), leaves(optax.apply_updates(ls.actor, upd))):
@@ -174,6 +182,132 @@ def test_critic_step_moves_the_critic_only(toy_m2td3, trained):
     assert not same(new.critic, ls.critic)
     for f in ("actor", "actor_targ", "critic_targ", "logits", "logits_opt", "p"):
         assert same(getattr(new, f), getattr(ls, f)), f
+
+
+def fake_env(act_dim=3, bound=1.0):
+    """What m2td3.make reads of an env, for the learner's pure parts without an env program:
+    two observations, ``act_dim`` actions with control range [-bound, bound], the toy's mass set."""
+    from types import SimpleNamespace
+
+    from expectjax.toy import toy_set
+
+    ctrl = np.tile(np.array([[-bound, bound]], np.float32), (act_dim, 1))
+    return SimpleNamespace(observation_size=2, action_size=act_dim, uset=toy_set(1), episode_length=50,
+                           sys=SimpleNamespace(actuator_ctrlrange=ctrl))
+
+
+def _learner(env, **kw):
+    from expectjax.algos import make_learner
+
+    L = make_learner(toy_config(algo=kw.pop("algo", "m2td3"), **kw), env)
+    return L, L.init(jax.random.split(jax.random.key(0)), 0.5)
+
+
+def test_exploration_noise_is_one_scalar_per_step_added_to_every_dimension():
+    """The reference's get_action adds ONE draw N(0, 0.1^2) to all action dimensions
+    (m2td3_expl_noise=shared, the default); per_dim draws each dimension (TD3's form)."""
+    assert toy_config(algo="m2td3").m2td3_expl_noise == "shared"
+    obs = jax.random.normal(jax.random.key(1), (500, 2))
+    key = jax.random.key(2)
+    for form, shape in (("shared", (500, 1)), ("per_dim", (500, 3))):
+        L, ls = _learner(fake_env(3), m2td3_expl_noise=form)
+        noise = np.asarray(L.explore(ls, None, obs, key)) - np.asarray(L.act(ls.actor, obs, 0))
+        want = np.broadcast_to(0.1 * np.asarray(jax.random.normal(key, shape)), (500, 3))
+        np.testing.assert_allclose(noise, want, atol=1e-6)
+        assert (np.ptp(noise, axis=1).max() < 1e-6) == (form == "shared")
+        assert 0.09 < noise.std() < 0.11
+
+
+def _np_critic_loss(L, ls, b, key, scale):
+    """sum_i mean_b (Q_i(s, scale a, omega) - y)^2, y from the target critics at
+    (s', scale clip(mu'(s') + eps_a), clip(omega + eps_w)), all in numpy from the same draws."""
+    lo, hi = np.asarray(L.parts.lo, np.float64), np.asarray(L.parts.hi, np.float64)
+    half = (hi - lo) / 2
+    B, A = b.act.shape
+    k_a, k_w = jax.random.split(key)
+    eps_a = np.clip(0.2 * np.asarray(jax.random.normal(k_a, (B, A))), -0.5, 0.5)
+    eps_w = np.clip(0.2 * half * np.asarray(jax.random.normal(k_w, (B, 1))), -0.5 * half, 0.5 * half)
+    obs, nobs = np.asarray(b.obs, np.float64), np.asarray(b.next_obs, np.float64)
+    om = np.asarray(b.omega, np.float64)
+    a2 = scale * np.clip(np_mu(ls.actor_targ, nobs) + eps_a, -1, 1)
+    om2 = np.clip(om + eps_w, lo, hi)
+    q_next = np.minimum(np_q(ls.critic_targ, 0, nobs, a2, om2), np_q(ls.critic_targ, 1, nobs, a2, om2))
+    y = np.asarray(b.rew) + 0.99 * (1 - np.asarray(b.term)) * q_next
+    a = scale * np.asarray(b.act, np.float64)
+    return sum(np.mean((np_q(ls.critic, i, obs, a, om) - y) ** 2) for i in (0, 1))
+
+
+def test_critic_loss_sees_the_raw_action_and_the_stored_omega():
+    """The critic loss by numpy, on an env whose control range is [-0.4, 0.4] (humanoidstandup's):
+    L_Q = sum over both heads of mean_b (Q_i(s, 0.4 a, omega) - y)^2 with the transition's own
+    omega in the online Q (the smoothed omega' only in the target), the reference's raw action
+    (m2td3_critic_action=raw, the default); m2td3_critic_action=unit feeds a itself."""
+    ks = jax.random.split(jax.random.key(3), 6)
+    B = 32
+    b = replay.Transition(
+        obs=jax.random.normal(ks[0], (B, 2)), act=jax.random.uniform(ks[1], (B, 3), minval=-1, maxval=1),
+        rew=jax.random.normal(ks[2], (B,)), next_obs=jax.random.normal(ks[3], (B, 2)),
+        term=(jax.random.uniform(ks[4], (B,)) < 0.2).astype(jnp.float32),
+        omega=jax.random.uniform(ks[5], (B, 1), minval=0.5, maxval=3.0))
+    key = jax.random.key(4)
+    assert toy_config(algo="m2td3").m2td3_critic_action == "raw"
+    losses_ = {}
+    for form, scale in (("raw", 0.4), ("unit", 1.0)):
+        L, ls = _learner(fake_env(3, bound=0.4), m2td3_critic_action=form)
+        ls = ls.replace(critic_targ=jax.tree_util.tree_map(lambda x: x * 1.1, ls.critic_targ))  # targets != online
+        _, (loss, _) = L.parts.critic_step(ls, b, key)
+        np.testing.assert_allclose(float(loss), _np_critic_loss(L, ls, b, key, scale), rtol=2e-5)
+        losses_[form] = float(loss)
+        # the online Q at omega' instead of omega, or one head's loss, would not match
+        assert abs(float(loss) - 0.5 * _np_critic_loss(L, ls, b, key, scale)) > 1e-3 * float(loss)
+    assert abs(losses_["raw"] - losses_["unit"]) > 1e-3 * losses_["raw"]
+    # every env but humanoidstandup has the range [-1, 1]: there the raw action is the policy's
+    assert m2td3.critic_action(np.tile([[-1.0, 1.0]], (3, 1)))(jnp.float32(0.3)) == jnp.float32(0.3)
+
+
+def test_omega_std_decays_linearly_for_soft_m2td3_only():
+    """sigma = m2td3_omega_std D/2 (1 - 0.9 min(n / (steps/2), 1)) after n critic steps for
+    soft_m2td3 (the reference's linear decay to 0.1 of itself over half the run), constant for
+    m2td3 unless m2td3_omega_std_decay=true."""
+    centre, n = 1.75, 4000  # far enough from [0.5, 3] that sigma is read off unclipped draws
+    slots = m2td3.Slots(centre=jnp.full((n, 1), centre), k=jnp.zeros((n,), jnp.int32))
+    key = jax.random.key(6)
+    z = np.asarray(jax.random.normal(jax.random.split(key)[1], (n, 1)))[:, 0]
+    for algo, decay, factors in (("soft_m2td3", None, [1.0, 0.55, 0.1, 0.1]), ("m2td3", None, [1.0] * 4),
+                                 ("m2td3", True, [1.0, 0.55, 0.1, 0.1])):
+        L, ls = _learner(fake_env(1), algo=algo, steps=1000, m2td3_omega_std_decay=decay)
+        for updates, f in zip((0, 250, 500, 1000), factors):
+            om = np.asarray(L.sample_omega(ls.replace(n_updates=jnp.int32(updates)), slots, key, n, jnp.bool_(False)))[:, 0]
+            np.testing.assert_allclose(om, np.clip(centre + f * 1.25 * z, 0.5, 3.0), rtol=1e-5, err_msg=f"{algo} {updates}")
+
+
+def _collect(config, n_steps=130):
+    """n_steps warm-up env steps of the toy from two seeds: (the initial observations (runs, N, 2),
+    the transitions (runs, T, N, ...))."""
+    from expectjax.train import make_train
+
+    tr = make_train(config, PointMass())
+
+    def run(key):
+        ts = tr.init(key, jnp.float32(0.5))
+        xs = (jax.random.split(jax.random.key(1), n_steps), jnp.ones((n_steps,), bool))
+        return ts.env_state.obs, jax.lax.scan(tr.collect_step, ts, xs)[1][0]
+
+    return jax.device_get(jax.jit(jax.vmap(run))(jnp.stack([jax.random.key(0), jax.random.key(1)])))
+
+
+def test_fixed_reset_starts_every_episode_of_a_run_from_one_state():
+    """m2td3_fixed_reset=true (the reference re-seeds every training episode with the run seed):
+    every episode of a run, in every slot, starts from one state, and another seed's from
+    another; with false each episode draws its own."""
+    for fixed in (True, False):
+        first, tr = _collect(toy_config(algo="m2td3", num_envs=4, m2td3_fixed_reset=fixed))
+        done = np.asarray(tr.term) > 0  # time-outs are terminal here: every episode end
+        for r in range(2):
+            starts = np.concatenate([first[r], np.asarray(tr.obs)[r, 1:][done[r, :-1]]])
+            assert len(starts) >= 4 + 8  # 50-step episodes over 130 steps, or sooner
+            assert (len(np.unique(starts, axis=0)) == 1) == fixed, (fixed, starts[:5])
+        assert not np.array_equal(first[0, 0], first[1, 0])
 
 
 # --------------------------------------------------------------------- restarts, hand-built

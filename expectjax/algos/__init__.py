@@ -130,6 +130,12 @@ class M2TD3Keys:
     m2td3_timeouts_terminal: bool = True  # the reference stores time-outs as terminal (no bootstrap)
     m2td3_fixed_reset: bool = True  # the reference re-seeds every training episode: one initial state per run
     m2td3_clip_actions: bool = False  # the reference does not clip exploration actions (the physics clamps them)
+    m2td3_expl_noise: str = "shared"  # exploration noise: shared (one N(0, expl_noise^2) scalar per env step added to every action dimension, the reference's) | per_dim (one draw per dimension, TD3's)
+    m2td3_critic_action: str = "raw"  # the action the critic sees: raw (the env's control, ctrlrange-scaled, the reference's; 0.4 x the policy's on humanoidstandup) | unit (the policy's [-1, 1] action)
+
+
+M2TD3_EXPL_NOISE = ("shared", "per_dim")  # m2td3_expl_noise=
+M2TD3_CRITIC_ACTION = ("raw", "unit")  # m2td3_critic_action=
 
 
 def _validate_m2td3(c) -> None:
@@ -155,6 +161,9 @@ def _validate_m2td3(c) -> None:
     for k in ("m2td3_omega_std", "m2td3_omega_target_noise", "m2td3_omega_target_clip"):
         if getattr(c, k) < 0:
             raise ConfigError(f"{k} must be >= 0; got {getattr(c, k)}")
+    for k, accepted in (("m2td3_expl_noise", M2TD3_EXPL_NOISE), ("m2td3_critic_action", M2TD3_CRITIC_ACTION)):
+        if getattr(c, k) not in accepted:
+            raise ConfigError(f"{k}={getattr(c, k)!r} is not known; accepted: {', '.join(accepted)}")
     if not 0.0 <= c.m2td3_p_min < 1.0 / c.m2td3_omega_hats:
         raise ConfigError(f"m2td3_p_min must lie in [0, 1/m2td3_omega_hats); got {c.m2td3_p_min}")
 

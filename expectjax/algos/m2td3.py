@@ -33,7 +33,13 @@ The reference's quirks (§2, §8), with the option that controls each (default: 
 time-outs stored as terminal (``m2td3_timeouts_terminal``), every training episode starting from
 one initial state per run (``m2td3_fixed_reset``), exploration actions not clipped to [-1, 1]
 (``m2td3_clip_actions=false``; the physics clamps the control), sigma never decaying in M2TD3
-(``m2td3_omega_std_decay``, which SoftM2TD3 turns on). Not reproduced: the reference never
+(``m2td3_omega_std_decay``, which SoftM2TD3 turns on), the exploration noise one scalar
+N(0, expl_noise^2) per env step added to every action dimension (§5, ``get_action``;
+``m2td3_expl_noise=shared``, ``per_dim`` draws each dimension as TD3 does), and the critic fed
+the raw action, the env's control (§1; ``m2td3_critic_action=raw``: 0.4 times the policy's
+[-1, 1] action on humanoidstandup, whose control range is [-0.4, 0.4], the identity on the
+other envs, whose ranges are [-1, 1]; the policy, its noise and the replay stay in [-1, 1],
+which is the reference's arithmetic divided by a_max). Not reproduced: the reference never
 samples the newest replay entry (its sampler's exclusive bound), and SoftM2TD3 draws omega-hat
 from an unseeded global RNG; here every draw comes from the run's key.
 """
@@ -45,6 +51,7 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import struct
 
@@ -52,7 +59,7 @@ from expectjax import losses, networks, replay
 from expectjax.algos.base import Learner
 
 __all__ = ["LearnerState", "Slots", "make", "omega_hat", "init_logits", "argmin_last", "distance_pairs",
-           "restart", "restarts", "p_update"]
+           "restart", "restarts", "p_update", "critic_action"]
 
 
 @struct.dataclass
@@ -159,6 +166,22 @@ def restarts(logits, opt, p, key, lo, hi, fresh_opt, *, distance: bool, probabil
     return logits, opt, p, jnp.stack([n_dist, n_prob])
 
 
+def critic_action(ctrlrange, form: str = "raw") -> Callable:
+    """The map from the policy's action in [-1, 1] to the critic's action input (§1: the
+    reference's critic sees the raw action, ``a_max * tanh(.)``; its action noise scales are
+    fractions of a_max, which the [-1, 1] action's fixed scales are). ``raw``: the env's control
+    (``ctrlrange``, (A, 2)), ``a * hi`` for a symmetric range, the identity where every range is
+    [-1, 1] (ant, halfcheetah, hopper, walker2d, the toy; humanoidstandup's is [-0.4, 0.4]);
+    ``unit``: the identity."""
+    r = np.asarray(ctrlrange, np.float32)
+    if form == "unit" or np.all(r == np.array([-1.0, 1.0], np.float32)):
+        return lambda a: a
+    lo, hi = jnp.asarray(r[:, 0]), jnp.asarray(r[:, 1])
+    if np.all(r[:, 0] == -r[:, 1]):
+        return lambda a: a * hi
+    return lambda a: lo + (a + 1.0) * 0.5 * (hi - lo)
+
+
 def p_update(p, k_star, last_length):
     """p <- (1 - c) p + c onehot(k*), c = 1 / (length of the last finished episode) (§3)."""
     c = 1.0 / last_length
@@ -187,12 +210,17 @@ def make(config, env) -> Learner:
     decay_updates = max(1, c.steps // 2)  # SoftM2TD3: over half the run's gradient steps (update-to-data 1)
     fresh_opt = jax.vmap(omega_tx.init)(jnp.zeros((N, d), jnp.float32))
 
+    to_critic = critic_action(env.sys.actuator_ctrlrange, c.m2td3_critic_action)
+
     def act(actor_params, obs, head):
         return actor.apply(actor_params, obs)[..., 0, :]
 
+    def q(critic_params, obs, a, omega):
+        """Q_i(s, a, omega) of one head's parameters at the policy's action ``a`` in [-1, 1]."""
+        return critic.apply(critic_params, obs, to_critic(a), omega)[..., 0]
+
     def q1(critic_params, obs, a, omega):
-        p0 = jax.tree_util.tree_map(lambda x: x[0], critic_params)
-        return critic.apply(p0, obs, a, omega)[..., 0]
+        return q(jax.tree_util.tree_map(lambda x: x[0], critic_params), obs, a, omega)
 
     def init(keys, alpha) -> LearnerState:
         k_actor, k_critic = keys[0], keys[1]
@@ -217,7 +245,8 @@ def make(config, env) -> Learner:
     # ---------------------------------------------------------------- acting
     def explore(ls, slots, obs, key):
         a = act(ls.actor, obs, 0)
-        a = a + c.expl_noise * jax.random.normal(key, a.shape)
+        shape = a.shape[:-1] + (1,) if c.m2td3_expl_noise == "shared" else a.shape  # one scalar per slot, or per dimension
+        a = a + c.expl_noise * jax.random.normal(key, shape)
         return jnp.clip(a, -1.0, 1.0) if c.m2td3_clip_actions else a
 
     def end_episode(ls: LearnerState, length, warmup, key):
@@ -266,15 +295,15 @@ def make(config, env) -> Learner:
         w_noise = jnp.clip(c.m2td3_omega_target_noise * half * jax.random.normal(k_w, omega.shape),
                            -c.m2td3_omega_target_clip * half, c.m2td3_omega_target_clip * half)
         omega_next = jnp.clip(omega + w_noise, lo, hi)
-        q_next = jax.vmap(lambda p: critic.apply(p, next_obs, a_next, omega_next)[..., 0])(ls.critic_targ)  # (2, B)
+        q_next = jax.vmap(lambda p: q(p, next_obs, a_next, omega_next))(ls.critic_targ)  # (2, B)
         return losses.td_target(r, term, jnp.min(q_next, axis=0), c.gamma)
 
     def critic_step(ls: LearnerState, batch: replay.Transition, key):
         y = targets(ls, batch.rew, batch.next_obs, batch.term, batch.omega, key)
 
         def loss_fn(params):
-            q = jax.vmap(lambda p: critic.apply(p, batch.obs, batch.act, batch.omega)[..., 0])(params)  # (2, B)
-            return jnp.sum(jax.vmap(lambda qi: losses.critic_loss(qi, y, "l2"))(q)), jnp.mean(q)
+            qs = jax.vmap(lambda p: q(p, batch.obs, batch.act, batch.omega))(params)  # (2, B)
+            return jnp.sum(jax.vmap(lambda qi: losses.critic_loss(qi, y, "l2"))(qs)), jnp.mean(qs)
 
         (loss, q_mean), grads = jax.value_and_grad(loss_fn, has_aux=True)(ls.critic)
         updates, opt = critic_tx.update(grads, ls.critic_opt, ls.critic)
@@ -349,8 +378,8 @@ def make(config, env) -> Learner:
         return ls.actor, jnp.zeros((), jnp.int32)
 
     def value(critic_params, actor_params, obs, omega, head):
-        q = jax.vmap(lambda p: critic.apply(p, obs, act(actor_params, obs, 0), omega)[..., 0])(critic_params)  # (2,)
-        return q[0], jnp.min(q)
+        qs = jax.vmap(lambda p: q(p, obs, act(actor_params, obs, 0), omega))(critic_params)  # (2,)
+        return qs[0], jnp.min(qs)
 
     def saved(ls):
         return {"actor": ls.actor, "critic": ls.critic, "head": jnp.zeros((), jnp.int32),
