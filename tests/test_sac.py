@@ -46,6 +46,50 @@ def test_squashed_log_prob_change_of_variables():
     _close(got, want, rtol=1e-4, atol=1e-4)
 
 
+def test_sb3_tanh_correction_and_where_it_parts_from_the_exact_one():
+    """SB3's correction log(1 - tanh(u)^2 + 1e-6) (common/distributions.py), against numpy, and
+    its distance from the exact log(1 - tanh(u)^2) = 2 (log 2 - |u| - log(1 + e^-2|u|)) once tanh
+    saturates: 0.27 nats per dimension at |u| = 7, 4.8 at |u| = 10, < 2e-5 for |u| <= 1."""
+    u = np.array([-10.0, -7.0, -1.0, 0.0, 0.5, 7.0, 10.0], np.float32)
+    t = np.tanh(u)  # float32, as SB3's actions
+    _close(sac.tanh_log_det_jacobian_sb3(jnp.asarray(u)), np.log(1 - t.astype(np.float64) ** 2 + 1e-6), rtol=1e-5, atol=1e-5)
+    a = np.abs(u.astype(np.float64))
+    exact = 2 * math.log(2) - 2 * a - 2 * np.log1p(np.exp(-2 * a))
+    _close(sac.tanh_log_det_jacobian(jnp.asarray(u)), exact, rtol=1e-5, atol=1e-5)
+    gap = np.asarray(sac.tanh_log_det_jacobian_sb3(jnp.asarray(u)), np.float64) - exact
+    _close(gap[[1, 5]], [0.27, 0.27], atol=0.01)
+    _close(gap[[0, 6]], [4.8, 4.8], atol=0.05)
+    assert np.all(np.abs(gap[2:5]) < 2e-5)
+
+
+@pytest.mark.parametrize("form", ["sb3", "exact"])
+def test_sac_log_prob_default_is_sb3s_and_exact_is_an_option(form):
+    """The SAC family's learner samples with SB3's correction by default (sac_log_prob=sb3) and
+    the exact one under sac_log_prob=exact: the sampler's log-probability of a saturating actor
+    (mean 7, std e^-5) is each form's, and the two differ by ~0.27 nats there (one dimension)."""
+    from conftest import toy_config
+    from expectjax.algos import make_learner
+    from expectjax.toy import PointMass
+
+    assert toy_config(algo="sac").sac_log_prob == "sb3"
+    L = make_learner(toy_config(algo="sac", **({} if form == "sb3" else {"sac_log_prob": "exact"})), PointMass())
+    params = L.parts.actor.init(jax.random.key(0), jnp.zeros((2,)))
+    for name, value in (("Dense_0", 7.0), ("Dense_1", -5.0)):
+        head = params["params"][name]
+        params["params"][name] = {"kernel": jnp.zeros_like(head["kernel"]), "bias": jnp.full_like(head["bias"], value)}
+    obs, key = jnp.zeros((64, 2)), jax.random.key(1)
+    _, logp = L.parts.sample(params, obs, key)
+    u = 7.0 + math.exp(-5.0) * np.asarray(jax.random.normal(key, (64, 1)), np.float64)
+    gauss = stats.norm.logpdf(u, 7.0, math.exp(-5.0))[:, 0]
+    exact = gauss - (2 * math.log(2) - 2 * u[:, 0] - np.log1p(np.exp(-2 * u[:, 0])) * 2)
+    # the float32 tanh of the engine's backend: XLA's rounds to exactly 1 from |u| ~ 7.9 on, where
+    # PyTorch's still resolves 1 - tanh^2, so SB3's form bottoms out at log(1e-6) sooner here
+    t = np.asarray(jnp.tanh(jnp.asarray(u[:, 0], jnp.float32)), np.float64)
+    sb3 = gauss - np.log(1 - t**2 + 1e-6)
+    _close(logp, sb3 if form == "sb3" else exact, rtol=1e-4, atol=2e-3)
+    assert np.all(np.abs(sb3 - exact) > 0.1)
+
+
 def test_squashed_density_integrates_to_one_and_matches_samples():
     """Monte-Carlo: the histogram of 200k sampled actions matches exp(log pi) on each bin (the
     density integrates to 1 over (-1, 1)); the sampler's log-probs are those of its actions."""
@@ -73,7 +117,7 @@ def test_actor_log_std_clipped_and_deterministic_action_is_tanh_mean():
     params["params"]["Dense_1"] = {"kernel": jnp.zeros_like(head["kernel"]), "bias": jnp.array([100.0, -100.0])}
     obs = jnp.array([[1.0, -2.0, 3.0], [-3.0, 2.0, 1.0]])
     mean, log_std = actor.apply(params, obs)
-    _close(log_std, [[sac.LOG_STD_MAX, sac.LOG_STD_MIN]] * 2)
+    _close(log_std, [[2.0, -20.0]] * 2)  # SB3's sac/policies.py: LOG_STD_MAX = 2, LOG_STD_MIN = -20
     up = sac.make_update(hidden=(8,), act_dim=2, n_critics=1, kind="l2", actor_lr=1e-3, critic_lr=1e-3,
                          temp_lr=1e-3, gamma=0.99, tau=0.005)
     _close(up.act(params, obs), jnp.tanh(mean))
@@ -229,7 +273,10 @@ def test_expectsac_half_trains_like_sac_single(toy_pair):
     """Both minimise mean(0.5 u^2) (the constant factor between the losses is 1, see
     expectjax/algos/sac.py), so 1,000 gradient steps give the same parameters up to float
     rounding: measured max |difference| 4e-7 on weights of size up to 1.6; tolerance 1e-5. At alpha
-    0.3 the same seed goes elsewhere."""
+    0.3 the same seed goes elsewhere. Adam is invariant to a constant loss scale, so the
+    parameters alone would not see a wrong factor: the logged critic losses are compared too
+    (their ratio is the factor), and test_critic_loss_by_hand pins the factor itself (SB3's
+    0.5 * mse, expectile(0.5) equal to it) as test_step_follows_sb3_order pins the step's loss."""
     _, single, m1 = toy_pair["sac_single"]
     _, expect, m2 = toy_pair["expectsac"]
     for i in range(2):
@@ -319,16 +366,54 @@ def test_toy_sac_learns():
 
 
 # ------------------------------------------------------------------ configuration and command line
-def test_preset_sac_is_sb3s_defaults():
+# SB3's SAC defaults (stable_baselines3/sac/sac.py, SAC.__init__): learning_rate 3e-4 (actor,
+# critics and the temperature), buffer_size 1_000_000, batch_size 256, tau 0.005, gamma 0.99,
+# train_freq 1, gradient_steps 1, ent_coef "auto" (initial value 1.0), target_entropy "auto"
+# (-dim(A)), the MlpPolicy's net_arch [256, 256], PyTorch's nn.Linear initialisation; one env;
+# rl-baselines3-zoo's MuJoCo entry (hyperparams/sac.yml, mujoco-defaults) sets learning_starts
+# 10000 (SB3's own default is 100). Typed from those sources, not read from the code.
+SB3_ZOO = dict(actor_lr=3e-4, critic_lr=3e-4, buffer_size=1_000_000, batch_size=256, tau=0.005, gamma=0.99,
+               train_freq=1, gradient_steps=1, num_envs=1, ent_coef_init=1.0, target_entropy=None, hidden=[256, 256],
+               init="torch", learning_starts=10_000, sac_log_prob="sb3")
+
+
+@pytest.mark.parametrize("algo", ["sac", "sac_single", "expectsac"])
+def test_sac_family_default_is_sb3_and_the_zoo(algo):
     from expectjax import config as config_lib
 
-    c = config_lib.make(env="hopper", algo="sac", preset="sac")
-    assert (c.actor_lr, c.critic_lr, c.batch_size, c.buffer_size, c.learning_starts) == (3e-4, 3e-4, 256, 1_000_000, 10_000)
-    assert (c.tau, c.gamma, c.hidden, c.ent_coef_init, c.target_entropy) == (0.005, 0.99, [256, 256], 1.0, None)
-    assert c.gradient_steps == c.train_freq and c.init == "torch"  # one gradient step per transition; SB3's init
-    assert config_lib.run_alphas(config_lib.make(env="pointmass", algo="expectsac")) == (0.3,)
-    assert config_lib.run_alphas(config_lib.make(env="pointmass", algo="expectsac", alpha=[0.2, 0.5])) == (0.2, 0.5)
-    assert config_lib.run_alphas(config_lib.make(env="pointmass", algo="sac")) == (None,)
+    c = config_lib.make(env="hopper", algo=algo)  # no preset named: the family's
+    assert {k: getattr(c, k) for k in SB3_ZOO} == SB3_ZOO
+    assert c.preset == "sac" and c == config_lib.make(env="hopper", algo=algo, preset="sac")
+    assert config_lib.make(env="hopper", algo=algo, preset="paper").critic_lr == 3e-3  # a named preset wins
+    if algo == "sac":
+        assert config_lib.run_alphas(config_lib.make(env="pointmass", algo="expectsac")) == (0.3,)
+        assert config_lib.run_alphas(config_lib.make(env="pointmass", algo="expectsac", alpha=[0.2, 0.5])) == (0.2, 0.5)
+        assert config_lib.run_alphas(config_lib.make(env="pointmass", algo="sac")) == (None,)
+
+
+def test_time_outs_bootstrap_in_the_sac_family():
+    """SAC stores a time-out as not terminal (SB3's handle_timeout_termination): over 130 warm-up
+    steps of 4 toy slots, term is 1 exactly where an episode ended by leaving |x| <= 1.5 and 0
+    where it ended at the 50-step limit (an episode ends where the next step's observation is a
+    reset, not the transition's next observation)."""
+    from conftest import toy_config
+    from expectjax.algos import make_learner
+    from expectjax.toy import PointMass
+    from expectjax.train import make_train
+
+    assert not any(make_learner(toy_config(algo=a), PointMass()).timeouts_terminal for a in ("sac", "sac_single", "expectsac"))
+    tr = make_train(toy_config(algo="sac"), PointMass())
+
+    def run(key):
+        xs = (jax.random.split(jax.random.key(1), 130), jnp.ones((130,), bool))
+        return jax.lax.scan(tr.collect_step, tr.init(key, jnp.float32(0.5)), xs)[1][0]
+
+    t = jax.device_get(jax.jit(run)(jax.random.key(0)))
+    obs, nobs, term = np.asarray(t.obs), np.asarray(t.next_obs), np.asarray(t.term)
+    ended = np.any(obs[1:] != nobs[:-1], axis=-1)  # (T - 1, N)
+    left = np.abs(nobs[:-1, :, 0]) > 1.5
+    np.testing.assert_array_equal(term[:-1] > 0, ended & left)
+    assert (ended & ~left).sum() >= 2 and (ended & left).sum() >= 1, ((ended & ~left).sum(), (ended & left).sum())
 
 
 @pytest.mark.parametrize("args, needle", [

@@ -200,6 +200,10 @@ class SACKeys:
     # --- SAC / sac_single / expectsac (expectjax/algos/sac.py) ----------------------------
     ent_coef_init: float = 1.0  # initial entropy temperature (SB3's ent_coef='auto' starts at 1.0)
     target_entropy: Optional[float] = None  # the temperature's entropy target (None: -|A|, SB3's 'auto')
+    sac_log_prob: str = "sb3"  # log pi's tanh correction: sb3 (log(1 - tanh(u)^2 + 1e-6), SB3's) | exact (2 (log 2 - u - softplus(-2u)))
+
+
+SAC_LOG_PROB = ("sb3", "exact")  # sac_log_prob= (expectjax.algos.sac.LOG_PROB_FORMS)
 
 
 def _validate_sac(c) -> None:
@@ -210,6 +214,8 @@ def _validate_sac(c) -> None:
             f"alpha applies to algo=expectsac (and expectrl) only (sac and sac_single use the L2 loss); "
             f"got algo={c.algo} alpha={c.alpha}"
         )
+    if c.sac_log_prob not in SAC_LOG_PROB:
+        raise ConfigError(f"sac_log_prob={c.sac_log_prob!r} is not known; accepted: {', '.join(SAC_LOG_PROB)}")
     if not c.ent_coef_init > 0:
         raise ConfigError(f"ent_coef_init must be > 0 (the temperature is learnt as its log); got {c.ent_coef_init}")
 

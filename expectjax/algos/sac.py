@@ -9,9 +9,13 @@ Stable-Baselines3's SAC semantics (``stable_baselines3/sac/sac.py``, ``common/di
   [-20, 2]; the action is ``tanh(u)``, ``u ~ N(mean, std)``; the deterministic action (evaluation)
   is ``tanh(mean)``;
 * log-probability with the change of variables ``log pi(a) = log N(u) - sum log(1 - tanh(u)^2)``,
-  the Jacobian term in the overflow-free form ``2 (log 2 - u - softplus(-2u))`` (Brax's and
-  distrax's) instead of SB3's ``log(1 - a^2 + 1e-6)``: equal to float precision away from
-  saturation, and finite where |u| is large;
+  the Jacobian term ``log_prob=sb3`` (the default): SB3's ``log(1 - tanh(u)^2 + 1e-6)``
+  (``common/distributions.py``, ``SquashedDiagGaussianDistribution.log_prob``, epsilon 1e-6), or
+  ``log_prob=exact`` (config ``sac_log_prob=exact``): ``2 (log 2 - u - softplus(-2u))``, the
+  overflow-free exact form (Brax's and distrax's). They agree to ~1e-6 / (1 - tanh(u)^2) nats
+  per dimension away from saturation and part once actions saturate (SB3's term is bounded
+  below by log 1e-6 = -13.8): 0.27 nats per dimension at |u| = 7, 4.8 at |u| = 10, which
+  moves the temperature;
 * one gradient step, in SB3's order: (1) sample ``a~pi(.|s)`` with the current actor; the
   temperature used everywhere in the step is ``exp(log_temp)`` *before* its own update; step the
   log-temperature on ``-mean(log_temp * (log pi(a|s) + target_entropy))``; (2) the soft target
@@ -51,7 +55,7 @@ from expectjax import losses, networks, replay
 from expectjax.algos.base import Learner, reference_or_uniform_omega
 
 __all__ = [
-    "LOG_STD_MIN", "LOG_STD_MAX", "GaussianActor", "tanh_log_det_jacobian", "gaussian_log_prob",
+    "LOG_STD_MIN", "LOG_STD_MAX", "GaussianActor", "tanh_log_det_jacobian", "tanh_log_det_jacobian_sb3", "gaussian_log_prob",
     "sample_tanh_gaussian", "squashed_log_prob", "soft_td_target", "critic_loss", "actor_loss",
     "temperature_loss", "LearnerState", "SACUpdate", "make_update", "make", "n_critics", "critic_kind",
 ]
@@ -83,21 +87,34 @@ def tanh_log_det_jacobian(u: chex.Array) -> chex.Array:
     return 2.0 * (math.log(2.0) - u - jax.nn.softplus(-2.0 * u))
 
 
+SB3_EPSILON = 1e-6  # SB3's SquashedDiagGaussianDistribution(epsilon=1e-6)
+LOG_PROB_FORMS = ("sb3", "exact")  # sac_log_prob=
+
+
+def tanh_log_det_jacobian_sb3(u: chex.Array) -> chex.Array:
+    """SB3's ``log(1 - tanh(u)^2 + 1e-6)`` elementwise (float32 ``tanh`` as SB3's actions)."""
+    return jnp.log(1.0 - jnp.square(jnp.tanh(u)) + SB3_EPSILON)
+
+
 def gaussian_log_prob(u: chex.Array, mean: chex.Array, log_std: chex.Array) -> chex.Array:
     """Log-density of the diagonal Gaussian, summed over the last (action) axis."""
     z = (u - mean) * jnp.exp(-log_std)
     return jnp.sum(-0.5 * jnp.square(z) - log_std - 0.5 * math.log(2.0 * math.pi), axis=-1)
 
 
-def squashed_log_prob(u: chex.Array, mean: chex.Array, log_std: chex.Array) -> chex.Array:
-    """``log pi(tanh(u))`` of the tanh-squashed Gaussian at pre-squash sample ``u``."""
-    return gaussian_log_prob(u, mean, log_std) - jnp.sum(tanh_log_det_jacobian(u), axis=-1)
+def squashed_log_prob(u: chex.Array, mean: chex.Array, log_std: chex.Array, form: str = "exact") -> chex.Array:
+    """``log pi(tanh(u))`` of the tanh-squashed Gaussian at pre-squash sample ``u``, the Jacobian
+    term in ``form`` (``exact`` | ``sb3``, see the module docstring)."""
+    if form not in LOG_PROB_FORMS:
+        raise ValueError(f"unknown log-probability form {form!r}; accepted: {', '.join(LOG_PROB_FORMS)}")
+    jac = tanh_log_det_jacobian_sb3(u) if form == "sb3" else tanh_log_det_jacobian(u)
+    return gaussian_log_prob(u, mean, log_std) - jnp.sum(jac, axis=-1)
 
 
-def sample_tanh_gaussian(key, mean: chex.Array, log_std: chex.Array):
+def sample_tanh_gaussian(key, mean: chex.Array, log_std: chex.Array, form: str = "exact"):
     """A reparameterised sample ``a = tanh(mean + std * eps)`` in (-1, 1) and its log-probability."""
     u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
-    return jnp.tanh(u), squashed_log_prob(u, mean, log_std)
+    return jnp.tanh(u), squashed_log_prob(u, mean, log_std, form)
 
 
 # ------------------------------------------------------------------------------ losses
@@ -186,11 +203,15 @@ def make_update(
     target_entropy: float | None = None,
     fused_adam: bool = False,
     weight_init: str = "flax",
+    log_prob: str = "sb3",
 ) -> SACUpdate:
     """The SAC learner of one env: ``kind`` ``"l2"`` (sac with ``n_critics=2``, sac_single with 1)
-    or ``"expectile"`` (expectsac, ``n_critics=1``). ``target_entropy`` None is SB3's ``-act_dim``."""
+    or ``"expectile"`` (expectsac, ``n_critics=1``). ``target_entropy`` None is SB3's ``-act_dim``;
+    ``log_prob``: the tanh correction's form, ``sb3`` or ``exact``."""
     if kind not in ("l2", "expectile"):
         raise ValueError(f"unknown critic loss kind {kind!r}; accepted: l2, expectile")
+    if log_prob not in LOG_PROB_FORMS:
+        raise ValueError(f"unknown log-probability form {log_prob!r}; accepted: {', '.join(LOG_PROB_FORMS)}")
     actor = GaussianActor(tuple(hidden), act_dim, weight_init)
     critic = networks.Critic(tuple(hidden), 1, weight_init=weight_init)
     target_entropy = float(-act_dim if target_entropy is None else target_entropy)
@@ -200,7 +221,7 @@ def make_update(
 
     def sample(actor_params, obs, key):
         mean, log_std = actor.apply(actor_params, obs)
-        return sample_tanh_gaussian(key, mean, log_std)
+        return sample_tanh_gaussian(key, mean, log_std, log_prob)
 
     def act(actor_params, obs):
         return jnp.tanh(actor.apply(actor_params, obs)[0])
@@ -287,6 +308,7 @@ def make(config, env) -> Learner:
         hidden=c.hidden, act_dim=env.action_size, n_critics=n_critics(c.algo), kind=critic_kind(c.algo),
         actor_lr=c.actor_lr, critic_lr=c.critic_lr, temp_lr=c.actor_lr, gamma=c.gamma, tau=c.tau,
         ent_coef_init=c.ent_coef_init, target_entropy=c.target_entropy, fused_adam=c.fused_adam, weight_init=c.init,
+        log_prob=c.sac_log_prob,
     )
     uset = env.uset
     zero_head = jnp.zeros((), jnp.int32)
