@@ -33,22 +33,22 @@ class _Common:
     steps: int = 1_000_000  # env steps per run
     dr: bool = False  # domain randomisation: omega ~ U(set) at every episode reset (robust sets only)
     preset: Optional[str] = None  # paper | smoke | m2td3 | sac: defaults applied before the other overrides (none given: the algo family's reference preset, see FAMILY_PRESETS; config.json records the one applied)
-    # --- TD3 hyperparameters (the paper's appendix table) -------------------------------
+    # --- hyperparameters (defaults: the paper's appendix table; each family's preset may change them)
     num_envs: int = 1  # env slots per run; each iteration collects train_freq transitions in total
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-3
-    batch_size: int = 100
-    buffer_size: int = 300_000
-    gamma: float = 0.99
+    actor_lr: float = 3e-4  # Adam step size of the actor (SAC: also of the temperature)
+    critic_lr: float = 3e-3  # Adam step size of the critic(s)
+    batch_size: int = 100  # transitions per gradient step, drawn uniformly from the replay
+    buffer_size: int = 300_000  # replay capacity per run (FIFO)
+    gamma: float = 0.99  # discount factor
     tau: float = 0.005  # polyak step: target <- (1 - tau) target + tau online
-    policy_delay: int = 2
-    target_noise: float = 0.2
-    target_noise_clip: float = 0.5
-    expl_noise: float = 0.1
+    policy_delay: int = 2  # critic steps per actor and target step (TD3 family, M2TD3)
+    target_noise: float = 0.2  # std of the target policy smoothing noise, in [-1, 1] action units (TD3 family, M2TD3)
+    target_noise_clip: float = 0.5  # ... clipped to +- this
+    expl_noise: float = 0.1  # std of the Gaussian exploration noise added to the policy's action (TD3 family, M2TD3)
     learning_starts: int = 70_000  # uniform random actions and no updates before this many steps
     train_freq: int = 100  # transitions collected per iteration (over all env slots of a run)
     gradient_steps: int = 100  # gradient steps per iteration (update-to-data ratio 1 by default)
-    hidden: List[int] = field(default_factory=lambda: [400, 300])
+    hidden: List[int] = field(default_factory=lambda: [400, 300])  # hidden layer widths of actor and critic
     init: str = "flax"  # initial weights: flax (lecun-normal, zero biases) | torch (nn.Linear's U(+-1/sqrt(fan_in)), preset=paper)
     # --- update program (speed only: the same arithmetic, see docs/performance.md) -------
     update_unroll: int = 1  # unroll factor of the scan over delay cycles (and the cycle's own critic steps when > 1)
@@ -229,12 +229,23 @@ def parse(args: list[str] | tuple[str, ...] = ()) -> Config:
     return config
 
 
+# Keys added after run folders were written without them, and the value that reproduces what
+# those runs did (a resumed or evaluated old folder keeps its arithmetic; a new run's default is
+# the reference's form)
+SAVED_BEFORE_KEY: dict[str, Any] = {"m2td3_expl_noise": "per_dim", "m2td3_critic_action": "unit", "sac_log_prob": "exact"}
+
+
 def from_dict(d: dict[str, Any]) -> Config:
-    """A Config from a saved dict (e.g. the output folder's config.json), validated."""
+    """A Config from a saved dict (e.g. the output folder's config.json), validated. A key the
+    dict lacks takes its default, except the keys of :data:`SAVED_BEFORE_KEY`, which take the
+    value the engine used before the key existed."""
     unknown = set(d) - set(FIELDS)
     if unknown:
         raise ConfigError(f"unknown keys {sorted(unknown)}; accepted keys: {', '.join(FIELDS)}")
-    config = Config(**d)
+    algo = d.get("algo", Config.algo)
+    entry = algos_lib.get(algo) if algo in ALGOS else None
+    own = {f.name for f in dataclasses.fields(entry.keys)} if entry is not None and entry.keys is not None else set()
+    config = Config(**{**{k: v for k, v in SAVED_BEFORE_KEY.items() if k in own}, **d})
     if config.preset is None:  # a hand-written dict without it: name the family's (no overrides are applied here)
         config.preset = default_preset(config.algo)
     validate(config)
@@ -355,6 +366,76 @@ def _validate_devices(c: Config) -> None:
             raise ConfigError(f"coordinator must be HOST:PORT of process 0 (e.g. 10.0.0.1:12345); got {c.coordinator!r}")
         if not c.out and not c.resume:
             raise ConfigError("a multi-process run needs out=FOLDER, the same folder (on a shared file system) for every process")
+
+
+# --- --help: one line per key, grouped by family (expectjax.run) --------------------------------
+def enumerated_keys() -> dict[str, tuple[str, ...]]:
+    """The keys that take one of a fixed set of values, and those values."""
+    from expectjax.envs import registry
+
+    return {"env": tuple(registry.NAMES), "algo": ALGOS, "preset": tuple(PRESETS), "init": INITS,
+            "compute_dtype": COMPUTE_DTYPES, "bandit": algos_lib.BANDIT_RULES,
+            "m2td3_expl_noise": algos_lib.M2TD3_EXPL_NOISE, "m2td3_critic_action": algos_lib.M2TD3_CRITIC_ACTION,
+            "sac_log_prob": algos_lib.SAC_LOG_PROB}
+
+
+def _key_comments(cls: type) -> list[tuple[Optional[str], str, str]]:
+    """(section heading or None, key, its comment) for the fields of ``cls``, in order, from its
+    source: each field's trailing comment and the ``# --- heading ---`` lines above fields."""
+    import inspect
+    import re
+
+    out, heading = [], None
+    for line in inspect.getsource(cls).splitlines():
+        m = re.match(r"\s+# -+ (.*?) -*$", line)
+        if m:
+            heading = m.group(1).strip()
+            continue
+        m = re.match(r"\s+(\w+): [^=]+?=.*?(?:  # (.*))?$", line)
+        if m and m.group(1) in FIELDS:
+            out.append((heading, m.group(1), (m.group(2) or "").strip()))
+            heading = None
+    return out
+
+
+def describe_keys() -> str:
+    """Every key on one line: its default, what it does (the Config's own comment), the accepted
+    values of enumerated keys; grouped by family (the keys every algo reads first), with the
+    values each family's reference preset gives where they differ from the default."""
+    enums = enumerated_keys()
+    families = [(e, {k: v for k, v in _REFERENCE_PRESETS[e.default_preset]().items()}) for e in algos_lib.REGISTRY]
+    defaults = {f.name: (f.default if f.default is not dataclasses.MISSING else f.default_factory())  # type: ignore[misc]
+                for f in dataclasses.fields(Config)}
+
+    def show(v):
+        return str(v).lower() if isinstance(v, bool) else _dump(v)
+
+    def line(key, comment):
+        value = {**defaults, **families[0][1]}[key]  # the default algo's family (TD3: preset=paper)
+        text = f"  {key}={show(value)}"
+        others = [f"{e.default_preset}: {show(o[key])}" for e, o in families[1:] if key in o and o[key] != value]
+        if others:
+            text += f" ({', '.join(others)})"
+        text += f"  {comment}" if comment else ""
+        if key in enums and key != "preset":
+            text += f" [accepted: {', '.join(enums[key])}]"
+        return text
+
+    out = [f"Keys (default with the TD3 family's preset {families[0][0].default_preset}; in brackets the other "
+           "families' reference presets where they differ). With no preset= named, each algo family gets its own: "
+           + "; ".join(f"{'|'.join(e.names)} -> preset={e.default_preset}" for e, _ in families) + "."]
+    out.append("\nCommon keys (every algo):")
+    for heading, key, comment in _key_comments(_Common):
+        if heading:
+            out.append(f" {heading}:")
+        out.append(line(key, comment))
+    for e, _ in families:
+        if e.keys is None:
+            continue
+        out.append(f"\n{'|'.join(e.names)} only (expectjax/algos; default preset={e.default_preset}):")
+        for heading, key, comment in _key_comments(e.keys):
+            out.append(line(key, comment))
+    return "\n".join(out)
 
 
 DEFAULT_ALPHA = 0.3

@@ -40,22 +40,18 @@ from expectjax.layout import RunFolder
 
 USAGE = """usage: python -m expectjax.run [key=value ...]   (installed: expectjax-run [key=value ...])
 
-Trains TD3 / TD3 with one critic / ExpectRL / AutoExpectRL runs (seeds x alphas) in one
-compiled program. Examples:
+Trains TD3 / TD3 with one critic / ExpectRL / AutoExpectRL, M2TD3 / SoftM2TD3 and SAC /
+SAC with one critic / ExpectSAC runs (seeds x alphas) in one compiled program. Examples:
   python -m expectjax.run preset=smoke                      # a few minutes on a CPU
   python -m expectjax.run env=hopper3 algo=expectrl alpha=0.2,0.3,0.4,0.5 seeds=10 steps=2000000
   python -m expectjax.run env=hopper3 algo=td3 dr=true seeds=5
-  python -m expectjax.run env=hopper algo=expectsac preset=sac alpha=0.3,0.5 seeds=3
-
-Keys (default):"""
+  python -m expectjax.run env=hopper1 algo=m2td3 steps=2000000     # the reference's settings (preset=m2td3)
+  python -m expectjax.run env=hopper algo=expectsac alpha=0.3,0.5 seeds=3  # SB3's / the zoo's (preset=sac)
+"""
 
 
 def _help() -> str:
-    lines = [USAGE]
-    for f in dataclasses.fields(Config):
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
-        lines.append(f"  {f.name}={default}")
-    return "\n".join(lines)
+    return USAGE + "\n" + config_lib.describe_keys()
 
 
 @dataclasses.dataclass(frozen=True)

@@ -77,7 +77,7 @@ def test_overwrite_starts_fresh(tmp_path):
 
 def test_help(capsys):
     assert run.main(["--help"]) == 0
-    assert "alpha=None" in capsys.readouterr().out
+    assert "  alpha=null  expectile level(s)" in capsys.readouterr().out
 
 
 def test_console_entry_points(capsys):
@@ -141,3 +141,21 @@ def test_eval_during_and_after_training(tmp_path, monkeypatch):
     strip = lambda d: {k: (strip(v) if isinstance(v, dict) else v) for k, v in d.items() if k not in volatile}  # noqa: E731
     assert strip(again) == strip(ev)
     assert (out / "eval.csv").read_text() == csv_mem
+
+
+def test_help_has_one_line_per_key_grouped_by_family_with_accepted_values():
+    from expectjax import config as config_lib
+
+    text = run._help()
+    lines = text.splitlines()
+    for k in config_lib.FIELDS:
+        mine = [ln for ln in lines if ln.startswith(f"  {k}=")]
+        assert len(mine) == 1, k
+        assert len(mine[0].split("  ")) >= 3 or k in ("out",), mine  # key=default, then what it does
+    for k, values in config_lib.enumerated_keys().items():
+        if k != "preset":
+            assert f"[accepted: {', '.join(values)}]" in next(ln for ln in lines if ln.startswith(f"  {k}="))
+    heads = [ln for ln in lines if ln.endswith(":") and " only " in ln]
+    assert [h.split(" only")[0] for h in heads] == ["td3|td3_single|expectrl|auto", "m2td3|soft_m2td3", "sac|sac_single|expectsac"]
+    assert "m2td3|soft_m2td3 -> preset=m2td3" in text and "sac|sac_single|expectsac -> preset=sac" in text
+    assert next(ln for ln in lines if ln.startswith("  learning_starts=")).startswith("  learning_starts=70000 (m2td3: 100000, sac: 10000)")

@@ -124,9 +124,9 @@ class M2TD3Keys:
     m2td3_omega_target_noise: float = 0.2  # omega target smoothing: sigma = this x (hi - lo) / 2
     m2td3_omega_target_clip: float = 0.5  # ... clipped to +- this x (hi - lo) / 2
     m2td3_restart_distance: bool = True  # restart omega-hat_i when ||omega-hat_i - omega-hat_j||_1 <= m2td3_distance, i < j
-    m2td3_distance: float = 0.1
+    m2td3_distance: float = 0.1  # the L1 distance of the restart rule above (raw omega units)
     m2td3_restart_probability: bool = True  # restart omega-hat_k when p_k < m2td3_p_min
-    m2td3_p_min: float = 0.05
+    m2td3_p_min: float = 0.05  # the probability threshold of the restart rule above
     m2td3_timeouts_terminal: bool = True  # the reference stores time-outs as terminal (no bootstrap)
     m2td3_fixed_reset: bool = True  # the reference re-seeds every training episode: one initial state per run
     m2td3_clip_actions: bool = False  # the reference does not clip exploration actions (the physics clamps them)
