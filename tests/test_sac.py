@@ -51,10 +51,11 @@ def test_sb3_tanh_correction_and_where_it_parts_from_the_exact_one():
     its distance from the exact log(1 - tanh(u)^2) = 2 (log 2 - |u| - log(1 + e^-2|u|)) once tanh
     saturates: 0.27 nats per dimension at |u| = 7, 4.8 at |u| = 10, < 2e-5 for |u| <= 1."""
     u = np.array([-10.0, -7.0, -1.0, 0.0, 0.5, 7.0, 10.0], np.float32)
-    t = np.tanh(u)  # float32, as SB3's actions
-    _close(sac.tanh_log_det_jacobian_sb3(jnp.asarray(u)), np.log(1 - t.astype(np.float64) ** 2 + 1e-6), rtol=1e-5, atol=1e-5)
     a = np.abs(u.astype(np.float64))
     exact = 2 * math.log(2) - 2 * a - 2 * np.log1p(np.exp(-2 * a))
+    _close(sac.tanh_log_det_jacobian_sb3(jnp.asarray(u)), np.log(1 - np.tanh(a) ** 2 + 1e-6), rtol=1e-5, atol=1e-5)
+    t = np.tanh(u)  # float32 (SB3's actions are float32 tanh(u)): within 0.11 nats of it
+    assert np.abs(np.asarray(sac.tanh_log_det_jacobian_sb3(jnp.asarray(u))) - np.log(1 - t * t + np.float32(1e-6))).max() < 0.11
     _close(sac.tanh_log_det_jacobian(jnp.asarray(u)), exact, rtol=1e-5, atol=1e-5)
     gap = np.asarray(sac.tanh_log_det_jacobian_sb3(jnp.asarray(u)), np.float64) - exact
     _close(gap[[1, 5]], [0.27, 0.27], atol=0.01)
@@ -82,10 +83,7 @@ def test_sac_log_prob_default_is_sb3s_and_exact_is_an_option(form):
     u = 7.0 + math.exp(-5.0) * np.asarray(jax.random.normal(key, (64, 1)), np.float64)
     gauss = stats.norm.logpdf(u, 7.0, math.exp(-5.0))[:, 0]
     exact = gauss - (2 * math.log(2) - 2 * u[:, 0] - np.log1p(np.exp(-2 * u[:, 0])) * 2)
-    # the float32 tanh of the engine's backend: XLA's rounds to exactly 1 from |u| ~ 7.9 on, where
-    # PyTorch's still resolves 1 - tanh^2, so SB3's form bottoms out at log(1e-6) sooner here
-    t = np.asarray(jnp.tanh(jnp.asarray(u[:, 0], jnp.float32)), np.float64)
-    sb3 = gauss - np.log(1 - t**2 + 1e-6)
+    sb3 = gauss - np.log(1 - np.tanh(u[:, 0]) ** 2 + 1e-6)  # float64
     _close(logp, sb3 if form == "sb3" else exact, rtol=1e-4, atol=2e-3)
     assert np.all(np.abs(sb3 - exact) > 0.1)
 
