@@ -6,7 +6,7 @@ critic and ExpectSAC (one critic, expectile loss; best alpha of {0.2, 0.3, 0.4, 
     python experiments/table_sac.py envs=pointmass budget=reduced steps=4000 seeds=2 episodes=3 \
         run.preset=smoke run.learning_starts=1000             # a toy version in minutes
 
-Every run uses ``preset=sac`` (SB3's SAC defaults for MuJoCo) unless ``run.preset=`` names
+Every run uses ``preset=sac`` (SB3's SAC defaults, the zoo's 10k MuJoCo warm-up) unless ``run.preset=`` names
 another. The paper has no SAC numbers: the table has no paper row.
 
 Keys: envs= (subset of ant, halfcheetah, hopper, walker2d, humanoidstandup; pointmass for the
