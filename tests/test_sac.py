@@ -257,10 +257,15 @@ def _leaves(tree):
 @pytest.fixture(scope="module")
 def toy_pair():
     """sac_single and expectsac on the toy, 2 seeds each, 20 iterations: 10 of warm-up (1000
-    steps), then 10 x 100 gradient steps. expectsac at alpha 0.5 for seeds 0, 1; at 0.3 for 0."""
+    steps), then 10 x 100 gradient steps. expectsac at alpha 0.5 for seeds 0, 1; at 0.3 for 0.
+    With the exact log-probability (sac_log_prob=exact): under SB3's form, whose Jacobian term
+    is floored at log 1e-6, the toy's training amplifies float rounding, so the two programs
+    below, equal but for rounding, part by up to 0.027 after 1,000 steps (measured, two runs
+    each; 4.8e-7 with the exact form), which would hide the loss comparison of
+    test_expectsac_half_trains_like_sac_single. SB3's form on the loop: test_toy_sac_learns."""
     out = {}
     for algo, seeds, alphas in (("sac_single", [0, 1], [0.5, 0.5]), ("expectsac", [0, 1, 0], [0.5, 0.5, 0.3])):
-        comp = Compiled(toy_config(algo=algo))
+        comp = Compiled(toy_config(algo=algo, sac_log_prob="exact"))
         st = comp.start(seeds, alphas)
         st, m = comp.chunk(st, 0, 20)
         out[algo] = (comp, st, m)
@@ -305,7 +310,7 @@ def test_batched_resets_give_sacs_training_bit_for_bit(toy_pair):
     bit for bit. (DR's batched omega draws: the same sampler as TD3's, tested with DR in
     tests/test_update_variants.py.)"""
     _, st0, m0 = toy_pair["expectsac"]
-    batched = Compiled(toy_config(algo="expectsac", batched_resets=True))
+    batched = Compiled(toy_config(algo="expectsac", batched_resets=True, sac_log_prob="exact"))
     st1, m1 = batched.chunk(batched.start([0, 1, 0], [0.5, 0.5, 0.3]), 0, 20)
     assert np.all(np.asarray(m0["episodes"]) > 20)  # episodes ended and restarted in every run
     a, b = _leaves(st0), _leaves(st1)
@@ -437,7 +442,8 @@ def test_cli_expectsac_dr_sweep_writes_and_evaluates_on_the_toy_set(tmp_path):
 
     out = tmp_path / "esac"
     r = cli(["env=pointmass", "algo=expectsac", "alpha=0.3,0.5", "seeds=2", "dr=true", "steps=2000",
-             "learning_starts=1000", "hidden=16,16", "num_envs=4", "chunk_steps=1000", "buffer_size=5000",
+             "learning_starts=1000", "hidden=16,16", "num_envs=4", "train_freq=100", "gradient_steps=100",
+             "chunk_steps=1000", "buffer_size=5000",
              "batch_size=32", "progress=false", "tensorboard=false", "eval=true", "eval_grid=3",
              "eval_episodes=2", f"out={out}"])
     assert r.returncode == 0, r.stderr[-2000:]
