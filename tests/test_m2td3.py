@@ -547,7 +547,9 @@ def test_cli_trains_resumes_bit_exactly_and_evaluates(tmp_path):
 
 @pytest.mark.slow
 def test_cli_hopper1_m2td3_smoke_trains_and_evaluate_reports_worst_and_average(tmp_path):
-    """The one MJX test of M2TD3: preset=smoke on hopper1 cut to two iterations, then
+    """The one MJX test of M2TD3: preset=smoke on hopper1 cut to two iterations, with ten env
+    slots (the smoke's one slot steps an iteration's 100 transitions one after another: 525 s
+    for this test against 229 s with ten, measured on the shared 2-core CPU), then
     python -m expectjax.evaluate on its folder (2 friction points, 2 episodes of <= 30 steps).
     It is also the suite's test of the evaluation protocol on an MJX set: the grid's points are
     the set's bounds, the returns are finite hopper returns, worst and average their min and
@@ -557,7 +559,7 @@ def test_cli_hopper1_m2td3_smoke_trains_and_evaluate_reports_worst_and_average(t
     from cli_helpers import cli
 
     out = tmp_path / "hopper1"
-    r = cli(["env=hopper1", "algo=m2td3", "preset=smoke", "steps=200", "learning_starts=100", "chunk_steps=100",
+    r = cli(["env=hopper1", "algo=m2td3", "preset=smoke", "num_envs=10", "steps=200", "learning_starts=100", "chunk_steps=100",
              "gradient_steps=10", "batch_size=16", "buffer_size=1000", "hidden=16,16", "progress=false",
              "tensorboard=false", f"out={out}"])
     assert r.returncode == 0, r.stderr[-3000:]
