@@ -30,6 +30,8 @@ class Entry:
     keys: Optional[type] = None  # a dataclass of the config keys only this algorithm reads (with defaults)
     validate: Callable[[Any], None] = _no_check  # (Config) -> None; raises ConfigError naming the key
     presets: Mapping[str, Callable[[], dict]] = dataclasses.field(default_factory=dict)  # preset= name -> overrides
+    default_preset: str = "paper"  # the preset applied when the command line names none: the family's reference settings
+    smoke: Callable[[], dict] = dict  # preset=smoke: overrides applied on top of default_preset (sizes and budgets)
 
 
 def changed_keys(keys: type, c) -> list[str]:
@@ -92,12 +94,23 @@ def _validate_td3(c) -> None:
         )
 
 
+def _td3_smoke() -> dict:
+    """Learns something on a CPU in a few minutes: hopper, small nets, short warm-up, ten env
+    slots sharing the iteration's 100 transitions (update-to-data ratio 1, as the paper's); the
+    learning rates 1e-3 and batch 128 instead of the table's, and flax's initialisation."""
+    return dict(env="hopper", steps=30_000, num_envs=10, learning_starts=5_000, train_freq=100, gradient_steps=100,
+                batch_size=128, buffer_size=30_000, hidden=[64, 64], chunk_steps=5_000, ckpt_every=0,
+                actor_lr=1e-3, critic_lr=1e-3, init="flax")
+
+
 TD3_FAMILY = Entry(
     names=("td3", "td3_single", "expectrl", "auto"),
     module="expectjax.algos.td3",
     summary="td3 (twin critics) | td3_single (one critic, L2) | expectrl (one critic, expectile) | auto (AutoExpectRL)",
     keys=TD3Keys,
     validate=_validate_td3,
+    default_preset="paper",  # expectjax.config: the paper's appendix table
+    smoke=_td3_smoke,
 )
 
 # ------------------------------------------------------------------------------- M2TD3
@@ -111,12 +124,18 @@ class M2TD3Keys:
     m2td3_omega_target_noise: float = 0.2  # omega target smoothing: sigma = this x (hi - lo) / 2
     m2td3_omega_target_clip: float = 0.5  # ... clipped to +- this x (hi - lo) / 2
     m2td3_restart_distance: bool = True  # restart omega-hat_i when ||omega-hat_i - omega-hat_j||_1 <= m2td3_distance, i < j
-    m2td3_distance: float = 0.1
+    m2td3_distance: float = 0.1  # the L1 distance of the restart rule above (raw omega units)
     m2td3_restart_probability: bool = True  # restart omega-hat_k when p_k < m2td3_p_min
-    m2td3_p_min: float = 0.05
+    m2td3_p_min: float = 0.05  # the probability threshold of the restart rule above
     m2td3_timeouts_terminal: bool = True  # the reference stores time-outs as terminal (no bootstrap)
     m2td3_fixed_reset: bool = True  # the reference re-seeds every training episode: one initial state per run
     m2td3_clip_actions: bool = False  # the reference does not clip exploration actions (the physics clamps them)
+    m2td3_expl_noise: str = "shared"  # exploration noise: shared (one N(0, expl_noise^2) scalar per env step added to every action dimension, the reference's) | per_dim (one draw per dimension, TD3's)
+    m2td3_critic_action: str = "raw"  # the action the critic sees: raw (the env's control, ctrlrange-scaled, the reference's; 0.4 x the policy's on humanoidstandup) | unit (the policy's [-1, 1] action)
+
+
+M2TD3_EXPL_NOISE = ("shared", "per_dim")  # m2td3_expl_noise=
+M2TD3_CRITIC_ACTION = ("raw", "unit")  # m2td3_critic_action=
 
 
 def _validate_m2td3(c) -> None:
@@ -142,6 +161,9 @@ def _validate_m2td3(c) -> None:
     for k in ("m2td3_omega_std", "m2td3_omega_target_noise", "m2td3_omega_target_clip"):
         if getattr(c, k) < 0:
             raise ConfigError(f"{k} must be >= 0; got {getattr(c, k)}")
+    for k, accepted in (("m2td3_expl_noise", M2TD3_EXPL_NOISE), ("m2td3_critic_action", M2TD3_CRITIC_ACTION)):
+        if getattr(c, k) not in accepted:
+            raise ConfigError(f"{k}={getattr(c, k)!r} is not known; accepted: {', '.join(accepted)}")
     if not 0.0 <= c.m2td3_p_min < 1.0 / c.m2td3_omega_hats:
         raise ConfigError(f"m2td3_p_min must lie in [0, 1/m2td3_omega_hats); got {c.m2td3_p_min}")
 
@@ -154,6 +176,13 @@ def _m2td3_preset() -> dict:
                 target_noise_clip=0.5, num_envs=1, train_freq=100, gradient_steps=100, init="torch")
 
 
+def _small_budget(env: str) -> dict:
+    """preset=smoke's sizes and budgets for the M2TD3 and SAC families, on top of their reference
+    preset (whose update rules, learning rates, batch and env slots stay)."""
+    return dict(env=env, steps=30_000, learning_starts=5_000, buffer_size=30_000, hidden=[64, 64], chunk_steps=5_000,
+                ckpt_every=0)
+
+
 M2TD3 = Entry(
     names=("m2td3", "soft_m2td3"),
     module="expectjax.algos.m2td3",
@@ -161,6 +190,8 @@ M2TD3 = Entry(
     keys=M2TD3Keys,
     validate=_validate_m2td3,
     presets={"m2td3": _m2td3_preset},
+    default_preset="m2td3",
+    smoke=lambda: _small_budget("hopper1"),  # M2TD3 needs an uncertainty set
 )
 
 # ------------------------------------------------------------------------------- SAC family
@@ -169,6 +200,10 @@ class SACKeys:
     # --- SAC / sac_single / expectsac (expectjax/algos/sac.py) ----------------------------
     ent_coef_init: float = 1.0  # initial entropy temperature (SB3's ent_coef='auto' starts at 1.0)
     target_entropy: Optional[float] = None  # the temperature's entropy target (None: -|A|, SB3's 'auto')
+    sac_log_prob: str = "sb3"  # log pi's tanh correction: sb3 (log(1 - tanh(u)^2 + 1e-6), SB3's) | exact (2 (log 2 - u - softplus(-2u)))
+
+
+SAC_LOG_PROB = ("sb3", "exact")  # sac_log_prob= (expectjax.algos.sac.LOG_PROB_FORMS)
 
 
 def _validate_sac(c) -> None:
@@ -179,16 +214,22 @@ def _validate_sac(c) -> None:
             f"alpha applies to algo=expectsac (and expectrl) only (sac and sac_single use the L2 loss); "
             f"got algo={c.algo} alpha={c.alpha}"
         )
+    if c.sac_log_prob not in SAC_LOG_PROB:
+        raise ConfigError(f"sac_log_prob={c.sac_log_prob!r} is not known; accepted: {', '.join(SAC_LOG_PROB)}")
     if not c.ent_coef_init > 0:
         raise ConfigError(f"ent_coef_init must be > 0 (the temperature is learnt as its log); got {c.ent_coef_init}")
 
 
 def _sac_preset() -> dict:
-    """SB3's SAC defaults for MuJoCo: one learning rate 3e-4, batch 256, a 1e6 buffer, 10k warm-up
-    steps, tau 0.005, gamma 0.99, one gradient step per env step (train_freq 1), [256, 256],
-    PyTorch's nn.Linear initialisation."""
+    """The SAC family's reference settings: rl-baselines3-zoo's MuJoCo entry (hyperparams/sac.yml,
+    ``mujoco-defaults``: ``learning_starts: 10000``, every other key SB3's default) on SB3's SAC
+    defaults (stable_baselines3/sac/sac.py, ``SAC.__init__``: learning_rate 3e-4 for actor, critics
+    and temperature, buffer_size 1e6, batch_size 256, tau 0.005, gamma 0.99, train_freq 1,
+    gradient_steps 1, ent_coef 'auto' starting at 1.0, target_entropy 'auto' = -dim(A); the
+    MlpPolicy's net_arch [256, 256]; PyTorch's nn.Linear initialisation) and one env. SB3's own
+    ``learning_starts`` default is 100; the 10k warm-up is the zoo's."""
     return dict(actor_lr=3e-4, critic_lr=3e-4, batch_size=256, buffer_size=1_000_000, learning_starts=10_000,
-                tau=0.005, gamma=0.99, train_freq=1, gradient_steps=1, hidden=[256, 256], init="torch")
+                tau=0.005, gamma=0.99, train_freq=1, gradient_steps=1, num_envs=1, hidden=[256, 256], init="torch")
 
 
 SAC_FAMILY = Entry(
@@ -198,6 +239,8 @@ SAC_FAMILY = Entry(
     keys=SACKeys,
     validate=_validate_sac,
     presets={"sac": _sac_preset},
+    default_preset="sac",
+    smoke=lambda: _small_budget("hopper"),
 )
 
 REGISTRY: tuple[Entry, ...] = (TD3_FAMILY, M2TD3, SAC_FAMILY)
