@@ -225,35 +225,30 @@ def sb3_actor_weights(model) -> Dict[str, np.ndarray]:
     return out
 
 
-def mlp_actor_numpy(weights: Dict[str, np.ndarray]):
-    """The saved actor as a function obs [E, obs_dim] -> actions [E, act_dim] in [-1, 1] (NumPy)."""
+def mlp_actor(weights: Dict[str, np.ndarray], xp=np):
+    """The saved actor as a function obs [E, obs_dim] -> actions [E, act_dim] in [-1, 1], in the
+    array module ``xp`` (NumPy, or ``jax.numpy`` for a JAX-traceable policy)."""
     n = len([k for k in weights if k.startswith("W")])
+    w = {k: xp.asarray(v) for k, v in weights.items()}
 
     def policy(obs):
-        h = np.asarray(obs, np.float32)
+        h = xp.asarray(obs, xp.float32)
         for i in range(n):
-            h = h @ weights[f"W{i}"] + weights[f"b{i}"]
-            h = np.maximum(h, 0.0) if i < n - 1 else np.tanh(h)
+            h = h @ w[f"W{i}"] + w[f"b{i}"]
+            h = xp.maximum(h, 0.0) if i < n - 1 else xp.tanh(h)
         return h
 
     return policy
+
+
+def mlp_actor_numpy(weights: Dict[str, np.ndarray]):
+    return mlp_actor(weights, np)
 
 
 def mlp_actor_jax(weights: Dict[str, np.ndarray]):
-    """The saved actor as a JAX function obs [E, obs_dim] -> actions [E, act_dim] in [-1, 1]."""
     import jax.numpy as jnp
 
-    n = len([k for k in weights if k.startswith("W")])
-    w = {k: jnp.asarray(v) for k, v in weights.items()}
-
-    def policy(obs):
-        h = jnp.asarray(obs, jnp.float32)
-        for i in range(n):
-            h = h @ w[f"W{i}"] + w[f"b{i}"]
-            h = jnp.maximum(h, 0.0) if i < n - 1 else jnp.tanh(h)
-        return h
-
-    return policy
+    return mlp_actor(weights, jnp)
 
 
 def gym_eval(policy, episodes: int, seed: int) -> List[float]:
