@@ -53,6 +53,9 @@ def read_evals(p: Path, steps: int) -> list:
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     root = Path(argv[0] if argv else "experiments/results/h100_20261212_learning")
+    if not root.is_dir():
+        print(f"plot_gpu_runs.py: {root} is not a folder; give the folder that holds the run folders", file=sys.stderr)
+        return 2
     folders = sorted(p for p in root.iterdir() if RunFolder(p).metrics.is_file())
     if not folders:
         print(f"no run folders (with metrics.jsonl) under {root}", file=sys.stderr)
