@@ -63,7 +63,7 @@ STOPPED_EXIT = 75  # as expectjax.run's: stopped on request, resumable
 TABLES = ("1", "2", "numenvs")
 BUDGETS = ("reduced", "full", "cpu")
 #: num_envs of the campaign until the GPU comparison (table=numenvs) says otherwise. The CPU
-#: evidence (README, "What the fast setting costs"; hopper, ExpectRL 0.3, [64, 64], 3 seeds):
+#: evidence (docs/results.md, the `num_envs` 1 / 10 / 100 row; hopper, ExpectRL 0.3, [64, 64], 3 seeds):
 #: 100 slots trail one slot early (253 vs 446 at 60k steps) but lie within the seeds' spread of
 #: both 1 and 10 slots from 125k steps on (1108 vs 1379 and 920 at 200k), while on the H100 100
 #: slots run ~14x faster per run than one (1,409 vs 98 env steps/s). At 1M+ steps the early lag
