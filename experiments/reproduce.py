@@ -189,6 +189,8 @@ class DerivedCell(Cell):
     program as the sweep. Not trained on its own; shown only when the campaign has no
     td3_single cell of that env."""
 
+    source: str = ""  # the ExpectRL cell's id
+
     @property
     def label(self) -> str:
         return "TD3 1 critic (ExpectRL α = 0.5)"
@@ -204,16 +206,14 @@ def derived_single(table: str, env_cells: dict, loaded: dict) -> tuple[dict, dic
     if not any(abs(a - 0.5) < 1e-9 for a in ex.alphas):
         return env_cells, loaded
     half = lambda r: r["alpha"] is not None and abs(r["alpha"] - 0.5) < 1e-9  # noqa: E731
-    d = DerivedCell(**{**dataclasses.asdict(ex), "method": "td3_single", "alphas": (0.5,),
-                       "run_args": tuple(ex.run_args)})
+    d = DerivedCell(**{**dataclasses.asdict(ex), "method": "td3_single", "alphas": (0.5,)}, source=ex.id)
     cells, loaded = dict(env_cells), dict(loaded)
     cells[d.id] = d
     src = loaded.get(ex.id)
     if src is None:
         loaded[d.id] = None
     else:
-        loaded[d.id] = {**src, "runs": [{**r, "alpha": None} for r in src["runs"] if half(r)], "evals": [],
-                        "derived_from": ex.id}
+        loaded[d.id] = {**src, "runs": [{**r, "alpha": None} for r in src["runs"] if half(r)], "evals": []}
         loaded[ex.id] = {**src, "runs": [r for r in src["runs"] if not half(r)]}
     return cells, loaded
 
@@ -613,8 +613,7 @@ def write_report(args: Args, budget: Budget, cells: list[Cell], status: dict) ->
         for cid, c in env_cells.items():
             key = c.method + c.suffix
             st = stats.get(key)
-            src = {c2.method: i for i, c2 in env_cells.items()}.get("expectrl") if isinstance(c, DerivedCell) else cid
-            state = status.get(src) or ("done" if env_loaded[cid] else "not started")
+            state = status.get(getattr(c, "source", cid)) or ("done" if env_loaded[cid] else "not started")
             pc = pcells.get(c.method)
             prow = []
             for m, pk in metric_cols:

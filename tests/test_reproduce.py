@@ -118,7 +118,7 @@ def test_td3_one_critic_row_from_the_expectrl_cells_alpha_half():
     loaded = {ex.id: {"runs": runs, "evals": [1], "eval": None}, td3.id: None}
     cells, view = reproduce.derived_single("1", {ex.id: ex, td3.id: td3}, loaded)
     d = cells["hopper/td3_single"]
-    assert isinstance(d, reproduce.DerivedCell) and d.label == "TD3 1 critic (ExpectRL α = 0.5)"
+    assert isinstance(d, reproduce.DerivedCell) and d.label == "TD3 1 critic (ExpectRL α = 0.5)" and d.source == ex.id
     assert reproduce.cell_stats(view[d.id], "nominal")["all"]["mean"] == 12.0
     st = reproduce.cell_stats(view[ex.id], "nominal")
     assert list(st["per_alpha"]) == [0.3] and st["all"]["mean"] == 2.0
