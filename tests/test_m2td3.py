@@ -218,9 +218,10 @@ def test_exploration_noise_is_one_scalar_per_step_added_to_every_dimension():
         assert 0.09 < noise.std() < 0.11
 
 
-def _np_critic_loss(L, ls, b, key, scale):
+def _np_critic_loss(L, ls, b, key, scale, heads=(0, 1), online_omega="stored"):
     """sum_i mean_b (Q_i(s, scale a, omega) - y)^2, y from the target critics at
-    (s', scale clip(mu'(s') + eps_a), clip(omega + eps_w)), all in numpy from the same draws."""
+    (s', scale clip(mu'(s') + eps_a), clip(omega + eps_w)), all in numpy from the same draws.
+    ``heads`` and ``online_omega="smoothed"`` (omega' in the online Q) give wrong variants."""
     lo, hi = np.asarray(L.parts.lo, np.float64), np.asarray(L.parts.hi, np.float64)
     half = (hi - lo) / 2
     B, A = b.act.shape
@@ -234,7 +235,8 @@ def _np_critic_loss(L, ls, b, key, scale):
     q_next = np.minimum(np_q(ls.critic_targ, 0, nobs, a2, om2), np_q(ls.critic_targ, 1, nobs, a2, om2))
     y = np.asarray(b.rew) + 0.99 * (1 - np.asarray(b.term)) * q_next
     a = scale * np.asarray(b.act, np.float64)
-    return sum(np.mean((np_q(ls.critic, i, obs, a, om) - y) ** 2) for i in (0, 1))
+    om_q = om if online_omega == "stored" else om2
+    return sum(np.mean((np_q(ls.critic, i, obs, a, om_q) - y) ** 2) for i in heads)
 
 
 def test_critic_loss_sees_the_raw_action_and_the_stored_omega():
@@ -259,7 +261,8 @@ def test_critic_loss_sees_the_raw_action_and_the_stored_omega():
         np.testing.assert_allclose(float(loss), _np_critic_loss(L, ls, b, key, scale), rtol=2e-5)
         losses_[form] = float(loss)
         # the online Q at omega' instead of omega, or one head's loss, would not match
-        assert abs(float(loss) - 0.5 * _np_critic_loss(L, ls, b, key, scale)) > 1e-3 * float(loss)
+        for wrong in (dict(online_omega="smoothed"), dict(heads=(0,)), dict(heads=(1,))):
+            assert abs(float(loss) - _np_critic_loss(L, ls, b, key, scale, **wrong)) > 1e-3 * float(loss)
     assert abs(losses_["raw"] - losses_["unit"]) > 1e-3 * losses_["raw"]
     # every env but humanoidstandup has the range [-1, 1]: there the raw action is the policy's
     assert m2td3.critic_action(np.tile([[-1.0, 1.0]], (3, 1)))(jnp.float32(0.3)) == jnp.float32(0.3)
