@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import subprocess
 import sys
@@ -133,9 +132,11 @@ def sb3_kwargs(algo: str, s: Dict[str, Any] = SETTINGS) -> Dict[str, Any]:
 
 # --------------------------------------------------------------------------- statistics
 def mean_se(x) -> tuple[float, float]:
-    """Mean and standard error (ddof 1) of a 1-D sample."""
-    x = np.asarray(x, np.float64)
-    return float(x.mean()), float(x.std(ddof=1) / math.sqrt(len(x))) if len(x) > 1 else 0.0
+    """Mean and standard error (ddof 1) of a 1-D sample, as floats (``plots.mean_se``)."""
+    from expectjax import plots
+
+    m, se = plots.mean_se(x)
+    return float(m), float(se)
 
 
 def welch(a, b) -> Dict[str, float]:
@@ -205,10 +206,9 @@ def settings_of(a: Args) -> Dict[str, Any]:
 
 
 def _write_json(path: Path, obj) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1))
-    os.replace(tmp, path)
+    from expectjax.io import write_json_atomic
+
+    write_json_atomic(path, obj)
 
 
 # --------------------------------------------------------------------------- SB3 side
@@ -506,15 +506,12 @@ def mjx_scores(weights: List[Dict[str, np.ndarray]], episodes: int, seed: int) -
 def cmd_cross(a: Args) -> int:
     """The 2x2 table's cells: every final policy of both sides scored on C MuJoCo and on MJX.
 
-    C MuJoCo: ``expectjax.cross_engine.mujoco_returns`` where the checkout has it (Gymnasium's
-    Hopper-v4 started from the engine's reset states of ``split(key(CROSS_SEED), episodes)``),
-    else :func:`gym_eval` (Gymnasium's own resets). MJX: :func:`mjx_scores`, every policy in one
+    C MuJoCo: ``expectjax.cross_engine.mujoco_returns`` (Gymnasium's Hopper-v4 started from the
+    engine's reset states of ``split(key(CROSS_SEED), episodes)``). MJX: :func:`mjx_scores`, every policy in one
     vmapped rollout from those same reset states (what ``cross_engine.mjx_returns`` computes for
     one policy, without its one compile per policy). Every policy plays the same episodes."""
-    try:
-        from expectjax import cross_engine
-    except ImportError:
-        cross_engine = None
+    from expectjax import cross_engine
+
     root = Path(a.root)
     policies = []  # (algo, trained_on, seed, weights)
     for algo in a.algos:
@@ -537,15 +534,13 @@ def cmd_cross(a: Args) -> int:
     todo = {sim: [p for p in policies if (p[0], p[1], p[2], sim) not in have] for sim in a.sims}
     rows = []
     t0 = time.time()
-    scorer = {"mujoco": "expectjax.cross_engine.mujoco_returns" if cross_engine is not None else "peer_sb3.gym_eval",
+    scorer = {"mujoco": "expectjax.cross_engine.mujoco_returns",
               "mjx": "peer_sb3.mjx_scores (expectjax.evaluate.make_evaluator)"}
     if "mujoco" in a.sims:
         for algo, tr, seed, w in todo["mujoco"]:
-            if cross_engine is not None:  # the engine's initial states written into C MuJoCo: the MJX episodes' starts
-                rets = np.asarray(cross_engine.mujoco_returns(mlp_actor_numpy(w), ENGINE_ENV, a.episodes, CROSS_SEED),
-                                  np.float64).reshape(-1).tolist()
-            else:  # Gymnasium's own reset noise
-                rets = gym_eval(mlp_actor_numpy(w), a.episodes, CROSS_SEED)
+            # the engine's initial states written into C MuJoCo: the MJX episodes' starts
+            rets = np.asarray(cross_engine.mujoco_returns(mlp_actor_numpy(w), ENGINE_ENV, a.episodes, CROSS_SEED),
+                              np.float64).tolist()
             rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mujoco", "scorer": scorer["mujoco"],
                          "mean": float(np.mean(rets)), "returns": rets})
     if "mjx" in a.sims and todo["mjx"]:  # all policies in one program (cross_engine.mjx_returns compiles one per policy)

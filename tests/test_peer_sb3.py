@@ -4,6 +4,7 @@ statistics, the actor layout shared by both sides, the report on synthetic resul
 
 import inspect
 import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -38,7 +39,12 @@ def test_the_table_reaches_the_engine_config_unchanged():
         peer_sb3.engine_overrides("td3", 1, "/tmp/x", {**s, "gradient_steps": 25})
     with pytest.raises(ValueError, match="accepted"):
         peer_sb3.sb3_kwargs("sac", s)
-    assert "torch" not in sys.modules or "stable_baselines3" in sys.modules  # the module never imports torch itself
+    # importing the script and building both sides' settings imports neither torch nor SB3 (a fresh
+    # interpreter: this one's modules depend on the other tests)
+    code = ("import sys; sys.path.insert(0, %r); from experiments import peer_sb3; s = peer_sb3.settings_of("
+            "peer_sb3.parse_args([])); peer_sb3.sb3_kwargs('td3', s); peer_sb3.engine_overrides('td3', 1, '/tmp/x', s); "
+            "assert not {'torch', 'stable_baselines3'} & set(sys.modules)" % str(REPO))
+    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def test_sb3_kwargs_are_td3_arguments():
