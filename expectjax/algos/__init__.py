@@ -94,12 +94,18 @@ def _validate_td3(c) -> None:
         )
 
 
+def _small_budget(env: str) -> dict:
+    """preset=smoke's sizes and budgets, on top of the family's reference preset (whose update
+    rules, learning rates, batch and env slots stay for the M2TD3 and SAC families)."""
+    return dict(env=env, steps=30_000, learning_starts=5_000, buffer_size=30_000, hidden=[64, 64], chunk_steps=5_000,
+                ckpt_every=0)
+
+
 def _td3_smoke() -> dict:
     """Learns something on a CPU in a few minutes: hopper, small nets, short warm-up, ten env
     slots sharing the iteration's 100 transitions (update-to-data ratio 1, as the paper's); the
     learning rates 1e-3 and batch 128 instead of the table's, and flax's initialisation."""
-    return dict(env="hopper", steps=30_000, num_envs=10, learning_starts=5_000, train_freq=100, gradient_steps=100,
-                batch_size=128, buffer_size=30_000, hidden=[64, 64], chunk_steps=5_000, ckpt_every=0,
+    return dict(_small_budget("hopper"), num_envs=10, train_freq=100, gradient_steps=100, batch_size=128,
                 actor_lr=1e-3, critic_lr=1e-3, init="flax")
 
 
@@ -176,13 +182,6 @@ def _m2td3_preset() -> dict:
                 target_noise_clip=0.5, num_envs=1, train_freq=100, gradient_steps=100, init="torch")
 
 
-def _small_budget(env: str) -> dict:
-    """preset=smoke's sizes and budgets for the M2TD3 and SAC families, on top of their reference
-    preset (whose update rules, learning rates, batch and env slots stay)."""
-    return dict(env=env, steps=30_000, learning_starts=5_000, buffer_size=30_000, hidden=[64, 64], chunk_steps=5_000,
-                ckpt_every=0)
-
-
 M2TD3 = Entry(
     names=("m2td3", "soft_m2td3"),
     module="expectjax.algos.m2td3",
@@ -203,7 +202,7 @@ class SACKeys:
     sac_log_prob: str = "sb3"  # log pi's tanh correction: sb3 (log(1 - tanh(u)^2 + 1e-6), SB3's) | exact (2 (log 2 - u - softplus(-2u)))
 
 
-SAC_LOG_PROB = ("sb3", "exact")  # sac_log_prob= (expectjax.algos.sac.LOG_PROB_FORMS)
+SAC_LOG_PROB = ("sb3", "exact")  # sac_log_prob= (also expectjax.algos.sac.LOG_PROB_FORMS)
 
 
 def _validate_sac(c) -> None:

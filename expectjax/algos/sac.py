@@ -53,6 +53,7 @@ import optax
 from flax import struct
 
 from expectjax import losses, networks, replay
+from expectjax.algos import SAC_LOG_PROB
 from expectjax.algos.base import Learner, reference_or_uniform_omega
 
 __all__ = [
@@ -89,7 +90,7 @@ def tanh_log_det_jacobian(u: chex.Array) -> chex.Array:
 
 
 SB3_EPSILON = 1e-6  # SB3's SquashedDiagGaussianDistribution(epsilon=1e-6)
-LOG_PROB_FORMS = ("sb3", "exact")  # sac_log_prob=
+LOG_PROB_FORMS = SAC_LOG_PROB  # sac_log_prob= (expectjax.algos, which config validation reads)
 
 
 def tanh_log_det_jacobian_sb3(u: chex.Array) -> chex.Array:
