@@ -41,6 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from expectjax.algos.collector import action_scaler
 from expectjax.mujoco_c import (GYM_IDS, CEngine, _mjx_env, _point, c_engine, c_returns, episode_differences,
                                 initial_states)
 
@@ -64,12 +65,10 @@ def _mjx_evaluator(policy: Callable, env, max_steps: int):
     cap, so repeated calls reuse its compiled chunk program)."""
     from expectjax.evaluate import make_evaluator
 
-    ctrl = jnp.asarray(env.sys.actuator_ctrlrange, jnp.float32)
-    lo, hi = ctrl[:, 0], ctrl[:, 1]
+    scale_action = action_scaler(env.sys.actuator_ctrlrange)
 
     def act(params, obs, head):  # one observation; vmapped over slots by the evaluator
-        a = jnp.asarray(policy(obs[None]), jnp.float32)[0]
-        return lo + (a + 1.0) * 0.5 * (hi - lo)
+        return scale_action(jnp.asarray(policy(obs[None]), jnp.float32)[0])
 
     return make_evaluator(env, act, max_steps)
 

@@ -18,6 +18,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from expectjax.algos.collector import action_scaler
+
 __all__ = ["GYM_IDS", "DEFAULT_CHUNK", "CEngine", "c_engine", "initial_states", "c_returns", "run_policy",
            "episode_differences"]
 
@@ -127,7 +129,7 @@ def c_returns(policy: Callable, engine: CEngine, omegas, episodes: int, seed: in
     n = K * episodes
     qpos0, qvel0 = initial_states(engine.env, jax.random.split(jax.random.key(seed), episodes))
     C = int(chunk) if chunk is not None else max(1, min(n, DEFAULT_CHUNK // P))
-    lo, hi = engine.ctrlrange[:, 0], engine.ctrlrange[:, 1]
+    scale_action = action_scaler(engine.ctrlrange, np)  # the engine's, in float32
     out = np.zeros((P, n), np.float64)
     n_chunks = -(-n // C)
     for c in tqdm(range(n_chunks), desc=desc, unit="chunk", disable=not progress, dynamic_ncols=True):
@@ -148,7 +150,7 @@ def c_returns(policy: Callable, engine: CEngine, omegas, episodes: int, seed: in
             if not alive.any():
                 break
             a = np.asarray(policy(obs.reshape(P, m, -1)), np.float32).reshape(P * m, -1)
-            a = lo + (a + 1.0) * np.float32(0.5) * (hi - lo)  # the engine's scale_action, float32
+            a = scale_action(a)
             for i in np.flatnonzero(alive):
                 o, r, terminated, _, _ = gyms[i].step(a[i].astype(np.float64))
                 ret[i] += r

@@ -24,6 +24,7 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from expectjax.algos.base import Learner
 from expectjax.replay import Transition
@@ -49,13 +50,23 @@ class Collector:
     reset_key: Callable  # step key -> the key step's reset_slots uses
 
 
-def make_collector(env, learner: Learner, num_envs: int) -> Collector:
-    N = num_envs
-    ctrl = jnp.asarray(env.sys.actuator_ctrlrange, jnp.float32)
+def action_scaler(ctrlrange, xp=jnp) -> Callable:
+    """The map from a policy's action in [-1, 1] to the control range ``ctrlrange`` ((A, 2), the
+    env's ``actuator_ctrlrange``), ``lo + (a + 1) / 2 (hi - lo)`` in float32, in the array module
+    ``xp`` (``jax.numpy`` inside programs, NumPy for MuJoCo C): the one scaling of the engine, the
+    cross-engine evaluation and M2TD3's raw critic action."""
+    ctrl = xp.asarray(np.asarray(ctrlrange, np.float32))
     lo, hi = ctrl[:, 0], ctrl[:, 1]
 
     def scale_action(a):
         return lo + (a + 1.0) * 0.5 * (hi - lo)
+
+    return scale_action
+
+
+def make_collector(env, learner: Learner, num_envs: int) -> Collector:
+    N = num_envs
+    scale_action = action_scaler(env.sys.actuator_ctrlrange)
 
     def _split(key):  # a step's keys: noise, random actions, reset, learner
         return jax.random.split(key, 4)

@@ -57,6 +57,7 @@ from flax import struct
 
 from expectjax import losses, networks, replay
 from expectjax.algos.base import Learner
+from expectjax.algos.collector import action_scaler
 
 __all__ = ["LearnerState", "Slots", "make", "omega_hat", "init_logits", "argmin_last", "distance_pairs",
            "restart", "restarts", "p_update", "critic_action"]
@@ -170,16 +171,13 @@ def critic_action(ctrlrange, form: str = "raw") -> Callable:
     """The map from the policy's action in [-1, 1] to the critic's action input (§1: the
     reference's critic sees the raw action, ``a_max * tanh(.)``; its action noise scales are
     fractions of a_max, which the [-1, 1] action's fixed scales are). ``raw``: the env's control
-    (``ctrlrange``, (A, 2)), ``a * hi`` for a symmetric range, the identity where every range is
-    [-1, 1] (ant, halfcheetah, hopper, walker2d, the toy; humanoidstandup's is [-0.4, 0.4]);
-    ``unit``: the identity."""
+    (``ctrlrange``, (A, 2)) as the collector scales it (``collector.action_scaler``), the identity
+    where every range is [-1, 1] (ant, halfcheetah, hopper, walker2d, the toy; humanoidstandup's
+    is [-0.4, 0.4]); ``unit``: the identity."""
     r = np.asarray(ctrlrange, np.float32)
     if form == "unit" or np.all(r == np.array([-1.0, 1.0], np.float32)):
         return lambda a: a
-    lo, hi = jnp.asarray(r[:, 0]), jnp.asarray(r[:, 1])
-    if np.all(r[:, 0] == -r[:, 1]):
-        return lambda a: a * hi
-    return lambda a: lo + (a + 1.0) * 0.5 * (hi - lo)
+    return action_scaler(r)
 
 
 def p_update(p, k_star, last_length):
