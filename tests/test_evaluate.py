@@ -324,3 +324,32 @@ def test_auto_evaluates_every_head_and_reports_the_best(tmp_path):
         if w["head"] == b["head"]:
             assert b["value_bias"]["q0"] == pytest.approx(w["value_bias"]["q0"], rel=1e-5, abs=1e-5)
     assert evaluate.main([f"run={out}", "auto_eval=mean"]) == 2
+
+
+def test_compare_engines_puts_both_engines_side_by_side():
+    """eval_engines.json (engine=both) from two hand-made results: differences are MuJoCo C minus
+    MJX per run and per point, per-episode differences only where both engines report one head."""
+    from expectjax.evaluate import compare_engines
+
+    def res(nominal, worst, average, per_point, heads, physics):
+        runs = [{"index": i, "seed": i, "alpha": None, "name": f"r{i}", "head": h,
+                 "nominal": {"mean": n}, "worst": w, "average": a, "per_point_mean": pp, "worst_point": [0.1]}
+                for i, (n, w, a, pp, h) in enumerate(zip(nominal, worst, average, per_point, heads))]
+        ev = {"grid": 2, "episodes": 2, "seed": 0, "episode_length": 5, "points": 2, "physics": physics}
+        return {"run_folder": "f", "env": "hopper1", "algo": "td3", "points": 2, "set": "hopper1", "eval": ev,
+                "runs": runs}
+
+    m = res([10.0, 20.0], [8.0, 15.0], [9.0, 18.0], [[8.0, 10.0], [15.0, 21.0]], [0, 1], "mjx f32")
+    c = res([11.0, 19.0], [8.5, 15.0], [9.5, 17.0], [[8.5, 10.5], [15.0, 19.0]], [0, 2], "c f64")
+    arr = lambda off: {"nominal": np.array([[10.0, 10.0], [20.0, 20.0]]) + off,  # noqa: E731
+                       "grid": np.array([[[8.0, 8.0], [10.0, 10.0]], [[15.0, 15.0], [21.0, 21.0]]]) + off}
+    out = compare_engines(m, c, arr(0.0), {"nominal": arr(0.0)["nominal"] + [[1.0, 1.0], [0.0, 0.0]],
+                                           "grid": arr(0.0)["grid"] + [[[0.5, 0.5], [0.5, 0.5]], [[0.0, 0.0], [0.0, 0.0]]]})
+    r0, r1 = out["runs"]
+    assert r0["nominal"] == {"mjx": 10.0, "mujoco": 11.0, "difference": 1.0,
+                             "episodes": {"mean": 1.0, "mean_abs": 1.0, "max_abs": 1.0, "rel_mean_abs": 0.1}}
+    assert r0["worst"]["difference"] == 0.5 and r0["average"]["difference"] == 0.5
+    assert r0["per_point_mean"]["difference"] == [0.5, 0.5] and r0["grid_episodes"]["mean"] == 0.5
+    assert r1["nominal"]["difference"] == -1.0 and r1["per_point_mean"]["difference"] == [0.0, -2.0]
+    assert r1["head"] == {"mjx": 1, "mujoco": 2} and "episodes" not in r1["nominal"] and "grid_episodes" not in r1
+    assert out["physics"] == {"mjx": "mjx f32", "mujoco": "c f64"} and out["eval"]["episode_length"] == 5
