@@ -18,10 +18,9 @@ import pytest
 from brax.envs.base import State
 from mujoco import mjx
 
-from expectjax import envs
+from expectjax import envs, mujoco_c
 
-GYM_IDS = {"ant": "Ant-v4", "halfcheetah": "HalfCheetah-v4", "hopper": "Hopper-v4",
-           "walker2d": "Walker2d-v4", "humanoidstandup": "HumanoidStandup-v4"}
+GYM_IDS = mujoco_c.GYM_IDS  # engine base env -> Gymnasium id
 
 # The env compiled per base env: its 3-parameter set, which covers every parameter of sets
 # 1 and 2 too (HumanoidStandup 2 and 3 write the same bodies; only the ranges differ).

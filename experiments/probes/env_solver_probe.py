@@ -44,10 +44,9 @@ import mujoco  # noqa: E402
 from brax.envs.base import State  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
-from expectjax import envs  # noqa: E402
+from expectjax import envs, mujoco_c  # noqa: E402
 
-GYM_IDS = {"ant": "Ant-v4", "halfcheetah": "HalfCheetah-v4", "hopper": "Hopper-v4",
-           "walker2d": "Walker2d-v4", "humanoidstandup": "HumanoidStandup-v4"}
+GYM_IDS = mujoco_c.GYM_IDS  # engine base env -> Gymnasium id
 DEFAULT_OUT = os.path.join("experiments", "results", "env_solver_probe.json")
 
 

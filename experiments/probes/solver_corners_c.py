@@ -32,7 +32,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 import mujoco  # noqa: E402
 
-from expectjax import envs  # noqa: E402
+from expectjax import envs, mujoco_c  # noqa: E402
 from expectjax.envs.locomotion import load_mj_model  # noqa: E402
 
 SETS = {"ant": ("ant1", "ant2", "ant3"), "halfcheetah": ("halfcheetah1", "halfcheetah2", "halfcheetah3"),
@@ -77,8 +77,7 @@ def action(kind: str, u, lo, hi):
     return np.where(u < 0.5, lo, hi) if kind == "bang-bang" else lo + u * (hi - lo)
 
 
-GYM_IDS = {"ant": "Ant-v4", "halfcheetah": "HalfCheetah-v4", "hopper": "Hopper-v4", "walker2d": "Walker2d-v4",
-           "humanoidstandup": "HumanoidStandup-v4"}
+GYM_IDS = mujoco_c.GYM_IDS  # engine base env -> Gymnasium id
 
 
 def xml_values(base: str) -> dict:
@@ -98,11 +97,7 @@ def gym_env(base: str, omega, ls: int):
     m = g.model
     m.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
     m.opt.iterations, m.opt.ls_iterations = 100, ls
-    for p, value in zip(envs.uncertainty_set(SETS[base][2]).params, np.asarray(omega, np.float64)):
-        if p.field == "body_mass":
-            m.body_mass[p.index] = value
-        else:
-            m.geom_friction[slice(None) if p.index == "all" else p.index, 0] = value
+    envs.uncertainty_set(SETS[base][2]).apply_mujoco(m, omega)
     return g
 
 
