@@ -151,7 +151,7 @@ def test_help_has_one_line_per_key_grouped_by_family_with_accepted_values():
     for k in config_lib.FIELDS:
         mine = [ln for ln in lines if ln.startswith(f"  {k}=")]
         assert len(mine) == 1, k
-        assert len(mine[0].split("  ")) >= 3 or k in ("out",), mine  # key=default, then what it does
+        assert len(mine[0].split("  ")) >= 3, mine  # key=default, then what it does
     for k, values in config_lib.enumerated_keys().items():
         if k != "preset":
             assert f"[accepted: {', '.join(values)}]" in next(ln for ln in lines if ln.startswith(f"  {k}="))
