@@ -3,9 +3,13 @@
 The paper's baselines ran on Stable-Baselines3 (PyTorch, float32 networks) and C MuJoCo
 (float64 physics) through Gymnasium. expectjax trains on MJX (float32 physics, capped solver
 iterations), with its own learner code, all seeds of a method in one vmapped program. This
-script trains TD3 (twin critics) and TD3 with one critic at ONE table of settings
-(``SETTINGS`` below), given to both sides by two translations (:func:`engine_overrides`,
-:func:`sb3_kwargs`), and compares them.
+script trains two families of methods, each at ONE table of settings given to both sides by two
+translations (:func:`engine_overrides`, :func:`sb3_kwargs`), and compares them:
+
+* ``family=td3`` (the default): TD3 (twin critics) and TD3 with one critic, ``SETTINGS``;
+  results in experiments/results/peer_sb3_hopper/;
+* ``family=sac``: SAC (twin critics) and SAC with one critic, ``SAC_SETTINGS``; results in
+  experiments/results/peer_sb3_hopper_sac/.
 
 Subcommands (``key=value`` arguments after the subcommand)::
 
@@ -21,9 +25,11 @@ Subcommands (``key=value`` arguments after the subcommand)::
     # statistics, figures, tables: experiments/results/peer_sb3_hopper/
     python experiments/peer_sb3.py report root=/work/peer_runs
     python experiments/peer_sb3.py settings      # the table and both translations
+    # the SAC family: the same subcommands with family=sac (and its own root), e.g.
+    /work/peer-venv/bin/python experiments/peer_sb3.py sb3 family=sac algos=sac seeds=5 root=/work/peer_runs_sac
 
-What is identical by construction and what is not is listed in ``RESIDUAL_DIFFERENCES`` (and
-the results README).
+What is identical by construction and what is not is listed in ``RESIDUAL_DIFFERENCES`` and
+``SAC_RESIDUAL_DIFFERENCES`` (and the results READMEs).
 """
 
 from __future__ import annotations
@@ -45,16 +51,18 @@ if str(REPO_ROOT) not in sys.path:
 
 RESULTS = REPO_ROOT / "experiments" / "results" / "peer_sb3_hopper"
 ALGOS = ("td3", "td3_single")  # method names: the engine's algo= values
+SAC_RESULTS = REPO_ROOT / "experiments" / "results" / "peer_sb3_hopper_sac"
+SAC_ALGOS = ("sac", "sac_single")
 ENGINES = ("sb3", "expectjax")
 SIMS = ("mujoco", "mjx")  # C MuJoCo (Gymnasium), MJX
 CROSS_SEED = 20_000  # the cross step's episodes: reset keys split(key(CROSS_SEED), episodes), the same for every policy
 GYM_ENV = "Hopper-v4"
 ENGINE_ENV = "hopper"
 
-# --------------------------------------------------------------------------- the one table
-# Written once, translated for both sides below. The budget (2 shared CPU cores) sets the small
-# networks and the update-to-data ratio 1/4: see the results README.
-SETTINGS: Dict[str, Any] = dict(
+# --------------------------------------------------------------------------- the tables
+# One table per family, written once, translated for both sides below. The budget (2 shared CPU
+# cores) sets the small networks and the update-to-data ratio 1/4: see the results READMEs.
+SETTINGS: Dict[str, Any] = dict(  # the TD3 family (stable_baselines3.TD3)
     steps=150_000,  # env steps per run
     learning_starts=10_000,  # uniform random actions and no updates before this many steps
     hidden=[64, 64],  # actor and each critic: ReLU MLP; actor output tanh
@@ -74,10 +82,34 @@ SETTINGS: Dict[str, Any] = dict(
     eval_episodes=10,  # deterministic episodes per evaluation
 )
 
-RESIDUAL_DIFFERENCES = (
+SAC_SETTINGS: Dict[str, Any] = dict(  # the SAC family (stable_baselines3.SAC): SB3's defaults but the budget's keys
+    steps=150_000,
+    learning_starts=10_000,  # rl-baselines3-zoo's MuJoCo warm-up (SB3's own default is 100)
+    hidden=[64, 64],  # actor body and each critic: ReLU MLP; the actor's mean and log-std heads are linear
+    lr=3e-4,  # Adam, actor, critics and the entropy coefficient (SB3's one learning_rate)
+    batch_size=256,
+    buffer_size=150_000,
+    train_freq=200,
+    gradient_steps=50,  # SAC steps (temperature, critics, actor, Polyak) per update phase: UTD 1/4
+    tau=0.005,
+    gamma=0.99,
+    ent_coef_init=1.0,  # ent_coef="auto": log(ent_coef) learnt, starting at 1.0
+    target_entropy="auto",  # -dim(A) (-3 on Hopper)
+    target_update_interval=1,  # Polyak update of the target critics after every gradient step
+    log_prob="sb3",  # log pi's tanh correction: sum log(1 - tanh(u)^2 + 1e-6), SB3's
+    init="torch",
+    eval_every=25_000,
+    eval_episodes=10,
+)
+
+_COMMON_DIFFERENCES = (
     "physics: SB3 trains on C MuJoCo (float64, Newton solver with the XML's 100 iterations, 50 line-search "
     "iterations); the engine trains on MJX (float32, Newton with the engine's hopper default of 8 solver and 8 "
     "line-search iterations).",
+)
+
+RESIDUAL_DIFFERENCES = (
+    *_COMMON_DIFFERENCES,
     "warm-up actions: SB3 adds the exploration noise to the warm-up's uniform actions too (then clips to [-1, 1]: "
     "off_policy_algorithm._sample_action); the engine's warm-up actions are plain U(-1, 1).",
     "random streams: the seeds name different generators (PyTorch/NumPy vs JAX), so no run is a copy of another; "
@@ -88,15 +120,50 @@ RESIDUAL_DIFFERENCES = (
     "engine on MJX); the cross step scores both sides' final policies on both.",
 )
 
+SAC_RESIDUAL_DIFFERENCES = (
+    *_COMMON_DIFFERENCES,
+    "random streams: the seeds name different generators (PyTorch/NumPy vs JAX): the warm-up's U(-1, 1) actions, "
+    "the policy's Gaussian draws and the batches are different draws of the same laws; initial states are "
+    "Gymnasium's reset noise vs the engine's (same U(+-0.005) law).",
+    "log pi's tanh correction: SB3 takes 1 - tanh(u)^2 from PyTorch's float32 tanh(u); the engine's sac_log_prob=sb3 "
+    "takes it as exp(2 (log 2 - u - softplus(-2u))), both then log(. + 1e-6): within 5.5e-4 nats per dimension "
+    "for |u| < 5 against a float32 tanh, up to 0.10 nats where that tanh has rounded to 1 (|u| ~ 9 to 10).",
+    "arithmetic: PyTorch float32 on the CPU vs XLA float32 (the engine's runs of one method vmapped in one program); "
+    "same formulas (0.5 * mean-squared critic loss summed over critics, Adam eps 1e-8, betas 0.9/0.999 for "
+    "actor, critics and log(ent_coef)).",
+    "evaluation curves: each side's during-training evaluation runs on its own simulator (SB3 on C MuJoCo, the "
+    "engine on MJX); the cross step scores both sides' final policies on both.",
+)
 
-def engine_overrides(algo: str, seeds: int, out: str, s: Dict[str, Any] = SETTINGS) -> List[str]:
-    """The ``python -m expectjax.run`` arguments of the table for ``algo`` (td3 | td3_single):
-    one env slot, so an iteration is train_freq env steps then gradient_steps updates, as SB3's
-    ``train_freq=(N, "step")`` with one env."""
-    if algo not in ALGOS:
-        raise ValueError(f"algo={algo!r} is not compared here; accepted: {', '.join(ALGOS)}")
-    if s["gradient_steps"] % s["policy_delay"]:
-        raise ValueError("gradient_steps must be a multiple of policy_delay (the engine's delay cycles)")
+
+@dataclasses.dataclass(frozen=True)
+class Family:
+    """One compared algorithm family: its methods, its table, what differs, where it reports."""
+
+    name: str
+    algos: tuple
+    settings: Dict[str, Any]
+    residual_differences: tuple
+    results: Path
+    sb3_class: str  # the stable_baselines3 class both methods are trained with
+
+
+FAMILIES: Dict[str, Family] = {
+    "td3": Family("td3", ALGOS, SETTINGS, RESIDUAL_DIFFERENCES, RESULTS, "TD3"),
+    "sac": Family("sac", SAC_ALGOS, SAC_SETTINGS, SAC_RESIDUAL_DIFFERENCES, SAC_RESULTS, "SAC"),
+}
+
+
+def family_of(algo: str) -> Family:
+    for f in FAMILIES.values():
+        if algo in f.algos:
+            return f
+    accepted = [x for f in FAMILIES.values() for x in f.algos]
+    raise ValueError(f"algo={algo!r} is not compared here; accepted: {', '.join(accepted)}")
+
+
+def _engine_common(algo: str, seeds: int, out: str, s: Dict[str, Any]) -> List[str]:
+    """The arguments both families' engine runs share: env, budget, schedule, networks, evaluation."""
     if s["eval_every"] % s["train_freq"]:
         raise ValueError("eval_every must be a multiple of train_freq")
     return [
@@ -104,29 +171,69 @@ def engine_overrides(algo: str, seeds: int, out: str, s: Dict[str, Any] = SETTIN
         "num_envs=1", f"train_freq={s['train_freq']}", f"gradient_steps={s['gradient_steps']}",
         f"learning_starts={s['learning_starts']}", f"batch_size={s['batch_size']}", f"buffer_size={s['buffer_size']}",
         f"hidden={','.join(str(h) for h in s['hidden'])}", f"actor_lr={s['lr']}", f"critic_lr={s['lr']}",
-        f"tau={s['tau']}", f"gamma={s['gamma']}", f"policy_delay={s['policy_delay']}",
-        f"target_noise={s['target_noise']}", f"target_noise_clip={s['target_noise_clip']}",
-        f"expl_noise={s['expl_noise']}", f"init={s['init']}",
-        f"eval_every={s['eval_every']}", f"eval_episodes={s['eval_episodes']}", f"chunk_steps={s['eval_every']}",
+        f"tau={s['tau']}", f"gamma={s['gamma']}",
+    ]
+
+
+def _engine_tail(out: str, s: Dict[str, Any]) -> List[str]:
+    return [
+        f"init={s['init']}", f"eval_every={s['eval_every']}", f"eval_episodes={s['eval_episodes']}",
+        f"chunk_steps={s['eval_every']}",
         "eval=true",  # eval_every skips the last step: the final policy's episodes go to eval.json
         "ckpt_every=0", "tensorboard=false", "progress=false", f"out={out}",
     ]
 
 
-def sb3_kwargs(algo: str, s: Dict[str, Any] = SETTINGS) -> Dict[str, Any]:
-    """``stable_baselines3.TD3(...)`` keyword arguments of the table for ``algo`` (plain values:
-    the caller adds ``action_noise=NormalActionNoise(0, expl_noise)``, env, seed, device)."""
-    if algo not in ALGOS:
-        raise ValueError(f"algo={algo!r} is not compared here; accepted: {', '.join(ALGOS)}")
+def engine_overrides(algo: str, seeds: int, out: str, s: Optional[Dict[str, Any]] = None) -> List[str]:
+    """The ``python -m expectjax.run`` arguments of the table of ``algo``'s family (``s``: that
+    family's table, by default :data:`SETTINGS` or :data:`SAC_SETTINGS`): one env slot, so an
+    iteration is train_freq env steps then gradient_steps updates, as SB3's ``train_freq=(N,
+    "step")`` with one env."""
+    fam = family_of(algo)
+    s = fam.settings if s is None else s
+    if fam.name == "td3":
+        if s["gradient_steps"] % s["policy_delay"]:
+            raise ValueError("gradient_steps must be a multiple of policy_delay (the engine's delay cycles)")
+        own = [f"policy_delay={s['policy_delay']}", f"target_noise={s['target_noise']}",
+               f"target_noise_clip={s['target_noise_clip']}", f"expl_noise={s['expl_noise']}"]
+    else:
+        if s["target_update_interval"] != 1:
+            raise ValueError("the engine's SAC moves its target critics after every gradient step: "
+                             "target_update_interval must be 1")
+        own = ["preset=sac", f"ent_coef_init={s['ent_coef_init']}", f"sac_log_prob={s['log_prob']}"]
+        if s["target_entropy"] != "auto":  # auto: the engine's None, -dim(A) as SB3's
+            own.append(f"target_entropy={float(s['target_entropy'])}")
+    return _engine_common(algo, seeds, out, s) + own + _engine_tail(out, s)
+
+
+def sb3_kwargs(algo: str, s: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
+    """``stable_baselines3.TD3(...)`` or ``SAC(...)`` keyword arguments of the table of ``algo``'s
+    family (plain values: the caller adds env, seed, device and, for TD3,
+    ``action_noise=NormalActionNoise(0, expl_noise)``)."""
+    fam = family_of(algo)
+    s = fam.settings if s is None else s
     if s["init"] != "torch":
         raise ValueError("SB3's layers always start at nn.Linear's init: the table must say init=torch")
-    return dict(
+    common = dict(
         learning_rate=s["lr"], buffer_size=s["buffer_size"], learning_starts=s["learning_starts"],
         batch_size=s["batch_size"], tau=s["tau"], gamma=s["gamma"], train_freq=(s["train_freq"], "step"),
-        gradient_steps=s["gradient_steps"], policy_delay=s["policy_delay"],
-        target_policy_noise=s["target_noise"], target_noise_clip=s["target_noise_clip"],
-        replay_buffer_kwargs=dict(handle_timeout_termination=True),  # time-outs bootstrap (the engine's term flag)
-        policy_kwargs=dict(net_arch=list(s["hidden"]), n_critics=2 if algo == "td3" else 1),
+        gradient_steps=s["gradient_steps"],
+    )
+    replay = dict(replay_buffer_kwargs=dict(handle_timeout_termination=True))  # time-outs bootstrap (the engine's term flag)
+    n_critics = 1 if algo.endswith("_single") else 2
+    if fam.name == "td3":
+        return dict(
+            **common, policy_delay=s["policy_delay"],
+            target_policy_noise=s["target_noise"], target_noise_clip=s["target_noise_clip"], **replay,
+            policy_kwargs=dict(net_arch=list(s["hidden"]), n_critics=n_critics),
+        )
+    if s["log_prob"] != "sb3":
+        raise ValueError("SB3's SAC has one log-probability form: the table must say log_prob=sb3")
+    init = float(s["ent_coef_init"])
+    return dict(
+        **common, ent_coef="auto" if init == 1.0 else f"auto_{init}", target_entropy=s["target_entropy"],
+        target_update_interval=s["target_update_interval"], use_sde=False, **replay,
+        policy_kwargs=dict(net_arch=list(s["hidden"]), n_critics=n_critics),
     )
 
 
@@ -162,12 +269,13 @@ def bootstrap_diff(a, b, n: int = 10_000, seed: int = 0, level: float = 0.95) ->
 # --------------------------------------------------------------------------- arguments
 @dataclasses.dataclass
 class Args:
-    algos: List[str] = dataclasses.field(default_factory=lambda: list(ALGOS))
+    family: str = "td3"  # td3 (td3, td3_single: SETTINGS) | sac (sac, sac_single: SAC_SETTINGS)
+    algos: List[str] = dataclasses.field(default_factory=list)  # empty: the family's methods
     seeds: int = 5
     root: str = "/work/peer_runs"  # where runs, curves and SB3 actors are written (outside git)
-    results: str = str(RESULTS)
+    results: Optional[str] = None  # None: the family's folder (RESULTS, SAC_RESULTS)
     episodes: int = 10  # cross step: episodes per final policy per engine
-    steps: Optional[int] = None  # override SETTINGS["steps"] (smoke tests of the pipeline only)
+    steps: Optional[int] = None  # override the table's steps (smoke tests of the pipeline only)
     learning_starts: Optional[int] = None
     eval_every: Optional[int] = None
     sims: List[str] = dataclasses.field(default_factory=lambda: ["mujoco", "mjx"])  # cross step: simulators to score on
@@ -182,10 +290,16 @@ def parse_args(argv: Sequence[str]) -> Args:
     class ArgError(ConfigError):
         pass
 
-    a = parse_dotlist(list(argv), Args, error=ArgError, example="algos=td3 seeds=5")
-    bad = [x for x in a.algos if x not in ALGOS]
+    a = parse_dotlist(list(argv), Args, error=ArgError, example="family=sac algos=sac seeds=5")
+    if a.family not in FAMILIES:
+        raise ArgError(f"unknown family {a.family!r}; accepted: {', '.join(FAMILIES)}")
+    fam = FAMILIES[a.family]
+    a.algos = list(a.algos) or list(fam.algos)
+    bad = [x for x in a.algos if x not in fam.algos]
     if bad:
-        raise ArgError(f"unknown algos {bad}; accepted: {', '.join(ALGOS)}")
+        raise ArgError(f"unknown algos {bad} for family={a.family}; accepted: {', '.join(fam.algos)}")
+    if a.results is None:
+        a.results = str(fam.results)
     bad = [x for x in a.sides if x not in ENGINES]
     if bad:
         raise ArgError(f"unknown sides {bad}; accepted: {', '.join(ENGINES)}")
@@ -198,7 +312,8 @@ def parse_args(argv: Sequence[str]) -> Args:
 
 
 def settings_of(a: Args) -> Dict[str, Any]:
-    s = dict(SETTINGS)
+    """The family's table with the budget keys the command line overrides."""
+    s = dict(FAMILIES[a.family].settings)
     for k in ("steps", "learning_starts", "eval_every"):
         if getattr(a, k) is not None:
             s[k] = getattr(a, k)
@@ -213,11 +328,16 @@ def _write_json(path: Path, obj) -> None:
 
 # --------------------------------------------------------------------------- SB3 side
 def sb3_actor_weights(model) -> Dict[str, np.ndarray]:
-    """The SB3 TD3 actor's layers as arrays: W{i} (in, out), b{i} (out,), ReLU between, tanh last."""
+    """The SB3 actor's deterministic path as arrays: W{i} (in, out), b{i} (out,), ReLU between,
+    tanh last. TD3: ``actor.mu`` (Linear, ReLU, ..., Linear, Tanh). SAC: ``actor.latent_pi``
+    (Linear, ReLU, ...) then the mean head ``actor.mu`` (Linear): the deterministic action is
+    ``tanh(mu(latent_pi(obs)))``; the log-std head plays no part in it."""
     import torch
 
+    actor = model.actor
+    layers = list(actor.latent_pi) + [actor.mu] if hasattr(actor, "latent_pi") else list(actor.mu)
     out, i = {}, 0
-    for layer in model.actor.mu:
+    for layer in layers:
         if isinstance(layer, torch.nn.Linear):
             out[f"W{i}"] = layer.weight.detach().cpu().numpy().T.astype(np.float32)
             out[f"b{i}"] = layer.bias.detach().cpu().numpy().astype(np.float32)
@@ -272,19 +392,23 @@ def gym_eval(policy, episodes: int, seed: int) -> List[float]:
 
 
 def train_sb3(algo: str, seed: int, s: Dict[str, Any], folder: Path) -> Dict[str, Any]:
-    """One SB3 TD3 run: curve (deterministic C MuJoCo evaluations after the update phase of each
-    eval_every-th step), wall times, and the final actor's weights (actor.npz)."""
+    """One SB3 TD3 or SAC run: curve (deterministic C MuJoCo evaluations after the update phase of
+    each eval_every-th step), wall times, and the final actor's weights (actor.npz)."""
     import gymnasium as gym
+    import stable_baselines3
     import torch
-    from stable_baselines3 import TD3
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.noise import NormalActionNoise
 
     torch.set_num_threads(1)
     env = gym.make(GYM_ENV)
     act_dim = env.action_space.shape[0]
-    noise = NormalActionNoise(np.zeros(act_dim), s["expl_noise"] * np.ones(act_dim))
-    model = TD3("MlpPolicy", env, action_noise=noise, seed=seed, device="cpu", verbose=0, **sb3_kwargs(algo, s))
+    fam = family_of(algo)
+    extra = {}
+    if fam.name == "td3":  # SAC explores by sampling its Gaussian: no action noise
+        extra["action_noise"] = NormalActionNoise(np.zeros(act_dim), s["expl_noise"] * np.ones(act_dim))
+    cls = getattr(stable_baselines3, fam.sb3_class)
+    model = cls("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **extra, **sb3_kwargs(algo, s))
     evals: List[Dict[str, Any]] = []
     eval_time = [0.0]
 
@@ -446,8 +570,10 @@ def cpu_seconds(log: Path) -> Dict[str, float]:
 
 # --------------------------------------------------------------------------- cross-engine step
 def flax_actor_weights(params) -> Dict[str, np.ndarray]:
-    """An engine actor's parameters (``expectjax.networks.Actor``, one head) in the layout of
-    :func:`sb3_actor_weights`: the body's Dense layers in order, then the output layer."""
+    """An engine actor's parameters in the layout of :func:`sb3_actor_weights`: the body's Dense
+    layers in order, then the output layer ``Dense_0``, which is the action layer of
+    ``expectjax.networks.Actor`` (one head) and the mean head of ``expectjax.algos.sac.GaussianActor``
+    (its log-std head, ``Dense_1``, is left out: the deterministic action is ``tanh(mean)``)."""
     p = params["params"] if "params" in params else params
     body = p["_Body_0"]
     layers = [body[f"Dense_{i}"] for i in range(len(body))] + [p["Dense_0"]]
@@ -580,7 +706,8 @@ def cmd_report(a: Args) -> int:
     root, res = Path(a.root), Path(a.results)
     res.mkdir(parents=True, exist_ok=True)
     cpu = cpu_seconds(root / "cpu.log")
-    summary: Dict[str, Any] = {"settings": settings_of(a), "residual_differences": list(RESIDUAL_DIFFERENCES),
+    summary: Dict[str, Any] = {"family": a.family, "settings": settings_of(a),
+                               "residual_differences": list(FAMILIES[a.family].residual_differences),
                                "methods": {}, "cpu_s": cpu}
     md = ["| method | engine (curve simulator) | seeds | last step | return there (mean +- SE) | wall s | CPU s |",
           "|---|---|---:|---:|---:|---:|---:|"]
@@ -686,7 +813,8 @@ def cmd_settings(a: Args) -> int:
     print(json.dumps(settings_of(a), indent=1))
     for algo in a.algos:
         print(f"\n{algo} engine: python -m expectjax.run " + " ".join(engine_overrides(algo, a.seeds, "OUT", settings_of(a))))
-        print(f"{algo} sb3: TD3('MlpPolicy', env, action_noise=NormalActionNoise(0, {SETTINGS['expl_noise']}), "
+        noise = f"action_noise=NormalActionNoise(0, {settings_of(a)['expl_noise']}), " if a.family == "td3" else ""
+        print(f"{algo} sb3: {FAMILIES[a.family].sb3_class}('MlpPolicy', env, {noise}"
               + ", ".join(f"{k}={v!r}" for k, v in sb3_kwargs(algo, settings_of(a)).items()) + ")")
     return 0
 

@@ -38,19 +38,58 @@ def test_the_table_reaches_the_engine_config_unchanged():
     with pytest.raises(ValueError, match="policy_delay"):
         peer_sb3.engine_overrides("td3", 1, "/tmp/x", {**s, "gradient_steps": 25})
     with pytest.raises(ValueError, match="accepted"):
-        peer_sb3.sb3_kwargs("sac", s)
+        peer_sb3.sb3_kwargs("expectsac", s)
     # importing the script and building both sides' settings imports neither torch nor SB3 (a fresh
     # interpreter: this one's modules depend on the other tests)
     code = ("import sys; sys.path.insert(0, %r); from experiments import peer_sb3; s = peer_sb3.settings_of("
             "peer_sb3.parse_args([])); peer_sb3.sb3_kwargs('td3', s); peer_sb3.engine_overrides('td3', 1, '/tmp/x', s); "
+            "s = peer_sb3.settings_of(peer_sb3.parse_args(['family=sac'])); peer_sb3.sb3_kwargs('sac', s); "
+            "peer_sb3.engine_overrides('sac_single', 1, '/tmp/x', s); "
             "assert not {'torch', 'stable_baselines3'} & set(sys.modules)" % str(REPO))
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
-def test_sb3_kwargs_are_td3_arguments():
+def test_sac_table_reaches_the_engine_config_and_learner():
+    """SAC_SETTINGS -> the engine's Config (the keys both sides read) and the SAC learner it
+    builds (the temperature's learning rate, target entropy -dim(A), critics), and SB3's kwargs."""
+    from expectjax import config as config_lib
+    from expectjax.algos import sac
+
+    s = peer_sb3.SAC_SETTINGS
+    assert (s["ent_coef_init"], s["target_entropy"], s["target_update_interval"], s["log_prob"]) == (1.0, "auto", 1, "sb3")
+    for algo in peer_sb3.SAC_ALGOS:
+        c = config_lib.parse(peer_sb3.engine_overrides(algo, 5, "/tmp/x"))
+        assert (c.algo, c.preset, c.seeds, c.steps, c.num_envs) == (algo, "sac", 5, s["steps"], 1)
+        assert c.actor_lr == c.critic_lr == s["lr"]  # the temperature's Adam runs at actor_lr (sac.make)
+        assert (c.ent_coef_init, c.target_entropy, c.sac_log_prob) == (1.0, None, "sb3")
+        for k in ("learning_starts", "batch_size", "buffer_size", "train_freq", "gradient_steps", "tau", "gamma",
+                  "init", "eval_every", "eval_episodes"):
+            assert getattr(c, k) == s[k], k
+        assert list(c.hidden) == list(s["hidden"])
+        up = sac.make_update(hidden=c.hidden, act_dim=3, n_critics=sac.n_critics(algo), kind=sac.critic_kind(algo),
+                             actor_lr=c.actor_lr, critic_lr=c.critic_lr, temp_lr=c.actor_lr, gamma=c.gamma, tau=c.tau,
+                             ent_coef_init=c.ent_coef_init, target_entropy=c.target_entropy, weight_init=c.init,
+                             log_prob=c.sac_log_prob)
+        assert up.target_entropy == -3.0 and up.kind == "l2" and up.n_critics == (2 if algo == "sac" else 1)
+        kw = peer_sb3.sb3_kwargs(algo)
+        assert kw["policy_kwargs"] == {"net_arch": list(s["hidden"]), "n_critics": up.n_critics}
+        assert (kw["learning_rate"], kw["ent_coef"], kw["target_entropy"], kw["target_update_interval"]) == (
+            s["lr"], "auto", "auto", 1)
+        assert kw["train_freq"] == (s["train_freq"], "step") and kw["gradient_steps"] == s["gradient_steps"]
+        assert not {"policy_delay", "target_policy_noise", "action_noise"} & set(kw)
+    c = config_lib.parse(peer_sb3.engine_overrides("sac", 1, "/tmp/x", {**s, "ent_coef_init": 0.1, "target_entropy": -1.5}))
+    assert (c.ent_coef_init, c.target_entropy) == (0.1, -1.5)
+    assert peer_sb3.sb3_kwargs("sac", {**s, "ent_coef_init": 0.1})["ent_coef"] == "auto_0.1"
+    with pytest.raises(ValueError, match="target_update_interval"):
+        peer_sb3.engine_overrides("sac", 1, "/tmp/x", {**s, "target_update_interval": 2})
+    with pytest.raises(ValueError, match="log_prob=sb3"):
+        peer_sb3.sb3_kwargs("sac", {**s, "log_prob": "exact"})
+
+
+def test_sb3_kwargs_are_td3_and_sac_arguments():
     sb3 = pytest.importorskip("stable_baselines3")
-    params = inspect.signature(sb3.TD3.__init__).parameters
-    assert set(peer_sb3.sb3_kwargs("td3")) <= set(params)
+    assert set(peer_sb3.sb3_kwargs("td3")) <= set(inspect.signature(sb3.TD3.__init__).parameters)
+    assert set(peer_sb3.sb3_kwargs("sac")) <= set(inspect.signature(sb3.SAC.__init__).parameters)
 
 
 def test_statistics():
@@ -84,6 +123,26 @@ def test_engine_actor_in_the_shared_layout_computes_the_engine_actor():
     np.testing.assert_allclose(peer_sb3.mlp_actor_numpy(w)(np.asarray(obs)), want, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(np.asarray(peer_sb3.mlp_actor_jax(w)(obs)), want, rtol=1e-5, atol=1e-6)
     assert np.abs(want).max() <= 1.0 and not np.allclose(want, jnp.zeros_like(want))
+
+
+def test_sac_actor_in_the_shared_layout_computes_the_deterministic_action():
+    """The engine's Gaussian actor: the body and the mean head, tanh last, is its tanh(mean)."""
+    import jax
+
+    from expectjax.algos import sac
+
+    up = sac.make_update(hidden=(8, 6), act_dim=3, n_critics=2, kind="l2", actor_lr=1e-3, critic_lr=1e-3,
+                         temp_lr=1e-3, gamma=0.99, tau=0.005, weight_init="torch")
+    params = up.actor.init(jax.random.key(0), np.zeros(11, np.float32))
+    obs = jax.random.normal(jax.random.key(1), (4, 11))
+    w = peer_sb3.flax_actor_weights(jax.tree_util.tree_map(np.asarray, params))
+    assert [w[f"W{i}"].shape for i in range(3)] == [(11, 8), (8, 6), (6, 3)] and "W3" not in w
+    want = np.asarray(up.act(params, obs))
+    np.testing.assert_allclose(peer_sb3.mlp_actor_numpy(w)(np.asarray(obs)), want, rtol=1e-5, atol=1e-6)
+    # not the log-std head: the layout differs from the one built with Dense_1 as the last layer
+    p = params["params"]
+    wrong = peer_sb3.flax_actor_weights({"params": {"_Body_0": p["_Body_0"], "Dense_0": p["Dense_1"]}})
+    assert not np.allclose(peer_sb3.mlp_actor_numpy(wrong)(np.asarray(obs)), want, atol=1e-3)
 
 
 def _fake_results(root: Path, finals: dict):
@@ -123,7 +182,25 @@ def test_report_on_synthetic_results(tmp_path):
 def test_bad_arguments_exit_2(capsys):
     assert peer_sb3.main(["report", "algos=sac"]) == 2
     assert "accepted: td3, td3_single" in capsys.readouterr().err
+    assert peer_sb3.main(["report", "family=sac", "algos=td3"]) == 2
+    assert "family=sac; accepted: sac, sac_single" in capsys.readouterr().err
+    assert peer_sb3.main(["report", "family=ddpg"]) == 2
+    assert "accepted: td3, sac" in capsys.readouterr().err
     assert peer_sb3.main(["bogus"]) == 2
+
+
+def test_family_picks_its_methods_table_and_folder(tmp_path):
+    a = peer_sb3.parse_args(["family=sac"])
+    assert a.algos == ["sac", "sac_single"] and a.results == str(peer_sb3.SAC_RESULTS)
+    assert peer_sb3.settings_of(a)["lr"] == 3e-4 and "policy_delay" not in peer_sb3.settings_of(a)
+    assert peer_sb3.parse_args([]).results == str(peer_sb3.RESULTS) and peer_sb3.parse_args([]).algos == ["td3", "td3_single"]
+    _fake_results(tmp_path / "runs", {"sac": ([1000.0, 1200.0], [900.0, 1300.0])})
+    res = tmp_path / "res"
+    assert peer_sb3.main(["report", "family=sac", f"root={tmp_path / 'runs'}", f"results={res}"]) == 0
+    s = json.loads((res / "summary.json").read_text())
+    assert s["family"] == "sac" and s["residual_differences"] == list(peer_sb3.SAC_RESIDUAL_DIFFERENCES)
+    assert s["settings"]["ent_coef_init"] == 1.0 and list(s["methods"]) == ["sac"]
+    assert s["methods"]["sac"]["expectjax_minus_sb3"]["bootstrap"]["diff"] == pytest.approx(0.0)
 
 
 def test_report_compares_a_running_engine_at_the_last_common_step(tmp_path):
