@@ -2,7 +2,7 @@
 # Campaign invocations queued in the background on one GPU, with their results collected.
 #
 #   bash experiments/gpu_campaign.sh start NAME 'SCRIPT KEY=VALUE ...' [NAME '...' ...]
-#   OUT=FOLDER bash experiments/gpu_campaign.sh sync [WAIT_S]
+#   OUT=FOLDER [ARCHIVE=1] bash experiments/gpu_campaign.sh sync [WAIT_S]
 #   bash experiments/gpu_campaign.sh stop
 #
 # start: one background process session (setsid), which outlives the shell that started it (a
@@ -12,9 +12,13 @@
 #   (a work folder holds one campaign). NAME's output goes to runs/campaign/NAME.log, its exit
 #   status to NAME.rc. A rerun of the same campaign skips its finished cells.
 # sync: waits up to WAIT_S seconds (default 0) or until the queue has finished, then copies the
-#   campaigns' small result folders (their out=, default experiments/results/reproduction) and
-#   the logs to OUT, and prints, per NAME, whether it is queued, running or done (exit status),
-#   and its newest training step per cell (from the training folders' metrics.jsonl).
+#   campaigns' small result folders (their out=, default experiments/results/reproduction), the
+#   logs and the training curves (each cell's metrics.jsonl / evals.jsonl, under training/) to
+#   OUT, and prints, per NAME, whether it is queued, running or done (exit status), and its
+#   newest training step per cell. ARCHIVE=1: OUT gets one file, campaign.tgz, of the same
+#   content, rewritten (atomically) every 30 s of the wait as well, so a call cut short still
+#   leaves what had been measured (for a remote machine that returns few, shallow files).
+# CAMPAIGN_DIR: where the queue keeps its files and work folders (default runs/campaign).
 # stop: SIGTERM to the queue: the training in flight checkpoints and exits (resumable), the
 #   rest of the queue does not start.
 #
@@ -24,8 +28,8 @@
 set -u
 PY=${PY:-python}
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
-DIR=$ROOT/runs/campaign
-usage="usage: gpu_campaign.sh start NAME 'SCRIPT KEY=VALUE ...' [...] | OUT=FOLDER gpu_campaign.sh sync [WAIT_S] | gpu_campaign.sh stop"
+DIR=${CAMPAIGN_DIR:-$ROOT/runs/campaign}  # the queue's files and work folders
+usage="usage: gpu_campaign.sh start NAME 'SCRIPT KEY=VALUE ...' [...] | OUT=FOLDER [ARCHIVE=1] gpu_campaign.sh sync [WAIT_S] | gpu_campaign.sh stop"
 [ $# -ge 1 ] || { echo "gpu_campaign.sh: no command given; $usage" >&2; exit 2; }
 cmd=$1; shift
 mkdir -p "$DIR"
@@ -64,13 +68,42 @@ case "$cmd" in
     [ -n "${OUT:-}" ] || { echo "gpu_campaign.sh sync: OUT is not set; set OUT=FOLDER" >&2; exit 2; }
     wait_s=${1:-0}
     [[ "$wait_s" =~ ^[0-9]+$ ]] || { echo "gpu_campaign.sh sync: WAIT_S='$wait_s' is not a whole number of seconds" >&2; exit 2; }
-    end=$((SECONDS + wait_s))
-    while [ $SECONDS -lt $end ] && queue_alive; do sleep 10; done
-    mkdir -p "$OUT/logs"
+    archive=${ARCHIVE:-0}
+    [[ "$archive" =~ ^[01]$ ]] || { echo "gpu_campaign.sh sync: ARCHIVE='$archive' must be 0 or 1" >&2; exit 2; }
+    # copy the results, logs and curves to folder $1
+    collect() {
+      local dst=$1 name o src m rel
+      mkdir -p "$dst/logs"
+      while read -r name; do
+        cp "$DIR/$name.log" "$dst/logs/" 2>/dev/null
+        for m in "$DIR/$name"/*/*/metrics.jsonl "$DIR/$name"/*/*/evals.jsonl; do
+          [ -e "$m" ] || continue
+          rel=${m#"$DIR/"}; mkdir -p "$dst/training/$(dirname "$rel")"; cp "$m" "$dst/training/$rel"
+        done
+      done < <(cat "$DIR/queue.names" 2>/dev/null)
+      # the campaigns' out= folders (small files), and the default one
+      for o in $(grep -ho 'out=[^ ]*' "$DIR"/*.cmd 2>/dev/null | sort -u | sed 's/^out=//') experiments/results/reproduction; do
+        src=$o; [ "${o#/}" != "$o" ] || src=$ROOT/$o
+        [ -d "$src" ] && mkdir -p "$dst/${o#/}" && cp -r "$src/." "$dst/${o#/}/"
+      done
+      return 0
+    }
+    archive_to_out() {
+      local stage; stage=$(mktemp -d)
+      collect "$stage" && tar czf "$OUT/.campaign.tgz.part" -C "$stage" . && mv "$OUT/.campaign.tgz.part" "$OUT/campaign.tgz"
+      rm -rf "$stage"
+    }
+    mkdir -p "$OUT"
+    end=$((SECONDS + wait_s)) next=$SECONDS
+    while [ $SECONDS -lt $end ] && queue_alive; do
+      if [ "$archive" = 1 ] && [ $SECONDS -ge $next ]; then archive_to_out; next=$((SECONDS + 30)); fi
+      sleep 5
+    done
+    if [ "$archive" = 1 ]; then archive_to_out; else collect "$OUT"; fi
     while read -r name; do
-      cp "$DIR/$name.log" "$OUT/logs/" 2>/dev/null
       if [ -e "$DIR/$name.rc" ]; then state="done rc=$(cat "$DIR/$name.rc")"
       elif [ -e "$DIR/$name.started" ] && queue_alive; then state=running
+      elif [ -e "$DIR/$name.started" ]; then state="stopped before it finished (start the queue again to resume)"
       elif queue_alive; then state=queued
       else state="not run (queue stopped)"; fi
       echo "== $name: $state"
@@ -80,12 +113,6 @@ case "$cmd" in
       done
       [ -e "$DIR/$name.log" ] && tail -n 3 "$DIR/$name.log" | sed 's/^/   | /'
     done < <(cat "$DIR/queue.names" 2>/dev/null)
-    # the campaigns' out= folders (small files), and the default one
-    for o in $(grep -ho 'out=[^ ]*' "$DIR"/*.cmd 2>/dev/null | sort -u | sed 's/^out=//') experiments/results/reproduction; do
-      src=$o; [ "${o#/}" != "$o" ] || src=$ROOT/$o
-      dst=$OUT/${o#/}
-      [ -d "$src" ] && mkdir -p "$dst" && cp -r "$src/." "$dst/"
-    done
     nvidia-smi --query-gpu=name,utilization.gpu,memory.used --format=csv,noheader 2>/dev/null | sed 's/^/gpu: /' ;;
   stop)
     if queue_alive; then kill -TERM -- "-$(cat "$DIR/queue.pid")" 2>/dev/null && echo "stopped the queue (pid $(cat "$DIR/queue.pid"))"
