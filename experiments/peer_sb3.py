@@ -41,7 +41,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
@@ -136,9 +136,41 @@ SAC_RESIDUAL_DIFFERENCES = (
 )
 
 
+def _td3_engine_keys(s: Dict[str, Any]) -> List[str]:
+    if s["gradient_steps"] % s["policy_delay"]:
+        raise ValueError("gradient_steps must be a multiple of policy_delay (the engine's delay cycles)")
+    return [f"policy_delay={s['policy_delay']}", f"target_noise={s['target_noise']}",
+            f"target_noise_clip={s['target_noise_clip']}", f"expl_noise={s['expl_noise']}"]
+
+
+def _sac_engine_keys(s: Dict[str, Any]) -> List[str]:
+    if s["target_update_interval"] != 1:
+        raise ValueError("the engine's SAC moves its target critics after every gradient step: "
+                         "target_update_interval must be 1")
+    own = ["preset=sac", f"ent_coef_init={s['ent_coef_init']}", f"sac_log_prob={s['log_prob']}"]
+    if s["target_entropy"] != "auto":  # auto: the engine's None, -dim(A) as SB3's
+        own.append(f"target_entropy={float(s['target_entropy'])}")
+    return own
+
+
+def _td3_sb3_keys(s: Dict[str, Any]) -> Dict[str, Any]:
+    return dict(policy_delay=s["policy_delay"], target_policy_noise=s["target_noise"],
+                target_noise_clip=s["target_noise_clip"])
+
+
+def _sac_sb3_keys(s: Dict[str, Any]) -> Dict[str, Any]:
+    if s["log_prob"] != "sb3":
+        raise ValueError("SB3's SAC has one log-probability form: the table must say log_prob=sb3")
+    init = float(s["ent_coef_init"])
+    return dict(ent_coef="auto" if init == 1.0 else f"auto_{init}", target_entropy=s["target_entropy"],
+                target_update_interval=s["target_update_interval"], use_sde=False)
+
+
 @dataclasses.dataclass(frozen=True)
 class Family:
-    """One compared algorithm family: its methods, its table, what differs, where it reports."""
+    """One compared algorithm family: its methods, its table, what differs, where it reports, and
+    the family's own keys of both translations (the shared ones are in :func:`engine_overrides`
+    and :func:`sb3_kwargs`)."""
 
     name: str
     algos: tuple
@@ -146,11 +178,15 @@ class Family:
     residual_differences: tuple
     results: Path
     sb3_class: str  # the stable_baselines3 class both methods are trained with
+    engine_keys: Callable[[Dict[str, Any]], List[str]]  # table -> the family's expectjax.run overrides
+    sb3_keys: Callable[[Dict[str, Any]], Dict[str, Any]]  # table -> the family's sb3_class(...) kwargs
+    action_noise: bool  # SB3 explores with NormalActionNoise(0, expl_noise) (TD3); SAC samples its Gaussian
 
 
 FAMILIES: Dict[str, Family] = {
-    "td3": Family("td3", ALGOS, SETTINGS, RESIDUAL_DIFFERENCES, RESULTS, "TD3"),
-    "sac": Family("sac", SAC_ALGOS, SAC_SETTINGS, SAC_RESIDUAL_DIFFERENCES, SAC_RESULTS, "SAC"),
+    "td3": Family("td3", ALGOS, SETTINGS, RESIDUAL_DIFFERENCES, RESULTS, "TD3", _td3_engine_keys, _td3_sb3_keys, True),
+    "sac": Family("sac", SAC_ALGOS, SAC_SETTINGS, SAC_RESIDUAL_DIFFERENCES, SAC_RESULTS, "SAC", _sac_engine_keys,
+                  _sac_sb3_keys, False),
 }
 
 
@@ -191,19 +227,7 @@ def engine_overrides(algo: str, seeds: int, out: str, s: Optional[Dict[str, Any]
     "step")`` with one env."""
     fam = family_of(algo)
     s = fam.settings if s is None else s
-    if fam.name == "td3":
-        if s["gradient_steps"] % s["policy_delay"]:
-            raise ValueError("gradient_steps must be a multiple of policy_delay (the engine's delay cycles)")
-        own = [f"policy_delay={s['policy_delay']}", f"target_noise={s['target_noise']}",
-               f"target_noise_clip={s['target_noise_clip']}", f"expl_noise={s['expl_noise']}"]
-    else:
-        if s["target_update_interval"] != 1:
-            raise ValueError("the engine's SAC moves its target critics after every gradient step: "
-                             "target_update_interval must be 1")
-        own = ["preset=sac", f"ent_coef_init={s['ent_coef_init']}", f"sac_log_prob={s['log_prob']}"]
-        if s["target_entropy"] != "auto":  # auto: the engine's None, -dim(A) as SB3's
-            own.append(f"target_entropy={float(s['target_entropy'])}")
-    return _engine_common(algo, seeds, out, s) + own + _engine_tail(out, s)
+    return _engine_common(algo, seeds, out, s) + fam.engine_keys(s) + _engine_tail(out, s)
 
 
 def sb3_kwargs(algo: str, s: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
@@ -214,26 +238,12 @@ def sb3_kwargs(algo: str, s: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
     s = fam.settings if s is None else s
     if s["init"] != "torch":
         raise ValueError("SB3's layers always start at nn.Linear's init: the table must say init=torch")
-    common = dict(
+    return dict(
         learning_rate=s["lr"], buffer_size=s["buffer_size"], learning_starts=s["learning_starts"],
         batch_size=s["batch_size"], tau=s["tau"], gamma=s["gamma"], train_freq=(s["train_freq"], "step"),
-        gradient_steps=s["gradient_steps"],
-    )
-    replay = dict(replay_buffer_kwargs=dict(handle_timeout_termination=True))  # time-outs bootstrap (the engine's term flag)
-    n_critics = 1 if algo.endswith("_single") else 2
-    if fam.name == "td3":
-        return dict(
-            **common, policy_delay=s["policy_delay"],
-            target_policy_noise=s["target_noise"], target_noise_clip=s["target_noise_clip"], **replay,
-            policy_kwargs=dict(net_arch=list(s["hidden"]), n_critics=n_critics),
-        )
-    if s["log_prob"] != "sb3":
-        raise ValueError("SB3's SAC has one log-probability form: the table must say log_prob=sb3")
-    init = float(s["ent_coef_init"])
-    return dict(
-        **common, ent_coef="auto" if init == 1.0 else f"auto_{init}", target_entropy=s["target_entropy"],
-        target_update_interval=s["target_update_interval"], use_sde=False, **replay,
-        policy_kwargs=dict(net_arch=list(s["hidden"]), n_critics=n_critics),
+        gradient_steps=s["gradient_steps"], **fam.sb3_keys(s),
+        replay_buffer_kwargs=dict(handle_timeout_termination=True),  # time-outs bootstrap (the engine's term flag)
+        policy_kwargs=dict(net_arch=list(s["hidden"]), n_critics=1 if algo.endswith("_single") else 2),
     )
 
 
@@ -405,7 +415,7 @@ def train_sb3(algo: str, seed: int, s: Dict[str, Any], folder: Path) -> Dict[str
     act_dim = env.action_space.shape[0]
     fam = family_of(algo)
     extra = {}
-    if fam.name == "td3":  # SAC explores by sampling its Gaussian: no action noise
+    if fam.action_noise:
         extra["action_noise"] = NormalActionNoise(np.zeros(act_dim), s["expl_noise"] * np.ones(act_dim))
     cls = getattr(stable_baselines3, fam.sb3_class)
     model = cls("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **extra, **sb3_kwargs(algo, s))
@@ -813,7 +823,7 @@ def cmd_settings(a: Args) -> int:
     print(json.dumps(settings_of(a), indent=1))
     for algo in a.algos:
         print(f"\n{algo} engine: python -m expectjax.run " + " ".join(engine_overrides(algo, a.seeds, "OUT", settings_of(a))))
-        noise = f"action_noise=NormalActionNoise(0, {settings_of(a)['expl_noise']}), " if a.family == "td3" else ""
+        noise = f"action_noise=NormalActionNoise(0, {settings_of(a)['expl_noise']}), " if FAMILIES[a.family].action_noise else ""
         print(f"{algo} sb3: {FAMILIES[a.family].sb3_class}('MlpPolicy', env, {noise}"
               + ", ".join(f"{k}={v!r}" for k, v in sb3_kwargs(algo, settings_of(a)).items()) + ")")
     return 0
