@@ -202,7 +202,7 @@ class SACKeys:
     sac_log_prob: str = "sb3"  # log pi's tanh correction: sb3 (log(1 - tanh(u)^2 + 1e-6), SB3's) | exact (2 (log 2 - u - softplus(-2u)))
 
 
-SAC_LOG_PROB = ("sb3", "exact")  # sac_log_prob= (also expectjax.algos.sac.LOG_PROB_FORMS)
+SAC_LOG_PROB = ("sb3", "exact")  # sac_log_prob= (config validation and expectjax.algos.sac read it)
 
 
 def _validate_sac(c) -> None:

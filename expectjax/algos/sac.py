@@ -90,7 +90,12 @@ def tanh_log_det_jacobian(u: chex.Array) -> chex.Array:
 
 
 SB3_EPSILON = 1e-6  # SB3's SquashedDiagGaussianDistribution(epsilon=1e-6)
-LOG_PROB_FORMS = SAC_LOG_PROB  # sac_log_prob= (expectjax.algos, which config validation reads)
+
+
+def _check_log_prob_form(form: str) -> None:
+    """``form`` is one of :data:`expectjax.algos.SAC_LOG_PROB` (the ``sac_log_prob=`` values)."""
+    if form not in SAC_LOG_PROB:
+        raise ValueError(f"unknown log-probability form {form!r}; accepted: {', '.join(SAC_LOG_PROB)}")
 
 
 def tanh_log_det_jacobian_sb3(u: chex.Array) -> chex.Array:
@@ -112,8 +117,7 @@ def gaussian_log_prob(u: chex.Array, mean: chex.Array, log_std: chex.Array) -> c
 def squashed_log_prob(u: chex.Array, mean: chex.Array, log_std: chex.Array, form: str = "exact") -> chex.Array:
     """``log pi(tanh(u))`` of the tanh-squashed Gaussian at pre-squash sample ``u``, the Jacobian
     term in ``form`` (``exact`` | ``sb3``, see the module docstring)."""
-    if form not in LOG_PROB_FORMS:
-        raise ValueError(f"unknown log-probability form {form!r}; accepted: {', '.join(LOG_PROB_FORMS)}")
+    _check_log_prob_form(form)
     jac = tanh_log_det_jacobian_sb3(u) if form == "sb3" else tanh_log_det_jacobian(u)
     return gaussian_log_prob(u, mean, log_std) - jnp.sum(jac, axis=-1)
 
@@ -217,8 +221,7 @@ def make_update(
     ``log_prob``: the tanh correction's form, ``sb3`` or ``exact``."""
     if kind not in ("l2", "expectile"):
         raise ValueError(f"unknown critic loss kind {kind!r}; accepted: l2, expectile")
-    if log_prob not in LOG_PROB_FORMS:
-        raise ValueError(f"unknown log-probability form {log_prob!r}; accepted: {', '.join(LOG_PROB_FORMS)}")
+    _check_log_prob_form(log_prob)
     actor = GaussianActor(tuple(hidden), act_dim, weight_init)
     critic = networks.Critic(tuple(hidden), 1, weight_init=weight_init)
     target_entropy = float(-act_dim if target_entropy is None else target_entropy)
