@@ -53,15 +53,22 @@ case "$cmd" in
       names+=("$name")
     done
     printf '%s\n' "${names[@]}" > "$DIR/queue.names"
-    (cd "$ROOT" && PYTHONUNBUFFERED=1 setsid bash -c '
+    # The queue writes its own pid (it leads its new session, so the pid names its process group
+    # too): `$!` here would name whatever forked it, which a remote machine ends with the calling
+    # shell's session while the queue's session lives on.
+    rm -f "$DIR/queue.pid"
+    cd "$ROOT" || exit 1
+    PYTHONUNBUFFERED=1 setsid bash -c '
       dir=$1 py=$2
+      echo $$ > "$dir/queue.pid.part" && mv "$dir/queue.pid.part" "$dir/queue.pid"
       while read -r name; do
         read -r -a words < "$dir/$name.cmd"
         touch "$dir/$name.started"
         "$py" "experiments/${words[0]}" "${words[@]:1}" > "$dir/$name.log" 2>&1 < /dev/null
         echo $? > "$dir/$name.rc"
       done < "$dir/queue.names"' _ "$DIR" "$PY" > "$DIR/queue.log" 2>&1 < /dev/null &
-      echo $! > "$DIR/queue.pid")
+    for _ in $(seq 100); do [ -s "$DIR/queue.pid" ] && break; sleep 0.05; done
+    [ -s "$DIR/queue.pid" ] || { echo "gpu_campaign.sh: the queue did not start (see $DIR/queue.log)" >&2; exit 1; }
     for name in "${names[@]}"; do echo "queued $name: $PY experiments/$(cat "$DIR/$name.cmd")"; done
     echo "queue pid $(cat "$DIR/queue.pid")" ;;
   sync)

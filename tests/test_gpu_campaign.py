@@ -95,3 +95,49 @@ def test_sync_archive_is_written_during_the_wait_and_ends_with_the_queue(queue, 
     stdout, _ = p.communicate(timeout=30)
     assert p.returncode == 0 and time.time() - t0 < 30
     assert "== a: stopped before it finished" in stdout  # started, no exit status, queue gone
+
+
+def test_queue_outlives_the_starting_session_and_stop_stops_it(tmp_path):
+    """What a remote machine does: the command that started the queue returns and every process
+    of its session is ended; the queue (its own session) runs on. ``queue.pid`` must name the
+    queue itself, so that sync reports it running and waits for it, and stop ends it."""
+    import signal
+    import time
+
+    d = tmp_path / "campaign"
+    fake_py = tmp_path / "fake_python.sh"  # the queue's "python experiments/SCRIPT ...": sleeps
+    fake_py.write_text("#!/usr/bin/env bash\necho \"$@\"\nexec sleep 120\n")
+    fake_py.chmod(0o755)
+    env = {**os.environ, "CAMPAIGN_DIR": str(d), "PY": str(fake_py)}
+    starter = subprocess.Popen(["bash", str(SCRIPT), "start", "a", "paper_numbers.py x=1", "b", "paper_numbers.py x=2"],
+                               env=env, stdout=subprocess.PIPE, text=True, start_new_session=True)
+    stdout, _ = starter.communicate(timeout=30)
+    assert starter.returncode == 0 and "queue pid" in stdout
+    try:
+        os.killpg(starter.pid, signal.SIGKILL)  # the calling session's processes, whatever is left of them
+    except ProcessLookupError:
+        pass
+    qpid = int((d / "queue.pid").read_text())
+    assert qpid != starter.pid and os.getsid(qpid) == qpid  # the queue leads its own session
+    t0 = time.time()
+    while not (d / "a.started").exists() and time.time() - t0 < 10:
+        time.sleep(0.05)
+    env_out = {**env, "OUT": str(tmp_path / "out")}
+    r = subprocess.run(["bash", str(SCRIPT), "sync"], env=env_out, capture_output=True, text=True, timeout=60)
+    assert "== a: running" in r.stdout and "== b: queued" in r.stdout, r.stdout
+    t0 = time.time()
+    r = subprocess.run(["bash", str(SCRIPT), "sync", "3"], env=env_out, capture_output=True, text=True, timeout=60)
+    assert time.time() - t0 >= 3 and "== a: running" in r.stdout  # waited for the live queue
+    r = subprocess.run(["bash", str(SCRIPT), "stop"], env=env, capture_output=True, text=True, timeout=60)
+    assert "stopped the queue" in r.stdout, r.stdout + r.stderr
+    t0 = time.time()
+    while time.time() - t0 < 10:
+        try:
+            os.kill(qpid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.05)
+    else:
+        pytest.fail("the queue is still alive after stop")
+    r = subprocess.run(["bash", str(SCRIPT), "sync"], env=env_out, capture_output=True, text=True, timeout=60)
+    assert "== a: stopped before it finished" in r.stdout and "== b: not run (queue stopped)" in r.stdout, r.stdout
