@@ -274,6 +274,37 @@ def test_gpu_suite_needs_out_and_a_known_phase(tmp_path):
     assert all(Path(p).is_file() for p in paths)
 
 
+def test_gpu_suite_refuses_a_card_another_process_holds(tmp_path):
+    """A card held by another process (JAX preallocates most of it) is said before any row runs,
+    with exit 3 and no result file; one that frees up lets the rows run; one taken between rows
+    skips the later rows with a message instead of writing out-of-memory rows."""
+    import os
+    import subprocess
+
+    script = str(REPO / "experiments" / "probes" / "gpu_suite.sh")
+    smi, held = tmp_path / "nvidia-smi", tmp_path / "held"
+    smi.write_text("#!/usr/bin/env bash\n"
+                   "case \"$*\" in *query-gpu*) echo 'NVIDIA H100 80GB HBM3, 81559 MiB';;\n"
+                   f"  *process_name*) [ -s {held} ] && echo \"4242, python, $(cat {held}) MiB\";;\n"
+                   f"  *) [ -s {held} ] && echo \"4242, $(cat {held})\";; esac\n")
+    smi.chmod(0o755)
+    # stands in for python: prints its command; the first row "takes the card" for the later ones
+    py = tmp_path / "py"
+    py.write_text(f"#!/usr/bin/env bash\necho \"$@\"\necho 61000 > {held}\n")
+    py.chmod(0o755)
+    env = {**{k: v for k, v in os.environ.items() if k not in ("OUT", "BUDGET_S")}, "NVIDIA_SMI": str(smi),
+           "PY": str(py), "OUT": str(tmp_path / "o")}
+    held.write_text("61000")
+    r = subprocess.run(["bash", script, "bench"], env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 3 and "held by other processes (61000 MiB" in r.stderr and ".py" not in r.stdout
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["gpu.txt"]
+    held.write_text("")
+    r = subprocess.run(["bash", script, "bench"], env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0
+    assert [x.split()[0].rsplit("/", 1)[-1] for x in r.stdout.splitlines() if ".py" in x] == ["bench.py"]
+    assert r.stderr.count("held by other processes") == 3 and "rejax_compare.py not run" in r.stderr
+
+
 # ------------------------------------------------------------------- the env-step timing loop
 def test_env_step_timing_loop_on_the_toy():
     """The one timing loop of env_solver_probe.py and ant_contact_cost.py: the rollout is

@@ -46,8 +46,25 @@ mkdir -p "$OUT" || { echo "gpu_suite.sh: cannot create OUT='$OUT'" >&2; exit 2; 
 export PYTHONUNBUFFERED=1
 DEADLINE=${BUDGET_S:+$((SECONDS + BUDGET_S))}
 
-# step PERCENT SCRIPT ARGS...: SCRIPT with PERCENT % of the time left (all of it without a budget)
+# Another process holding the card (a training that is still running or was not ended: JAX
+# preallocates most of the memory) turns every row into CUDA out-of-memory or a slowed
+# timing. held_mib: MiB the card's compute processes hold (0 without nvidia-smi); the suite's
+# own rows run one after another, so whatever holds memory between them is someone else.
+# MAX_HELD_MIB (default 1024): what may be held before a row is refused.
+NVIDIA_SMI=${NVIDIA_SMI:-nvidia-smi}
+MAX_HELD_MIB=${MAX_HELD_MIB:-1024}
+held_mib() { command -v "$NVIDIA_SMI" >/dev/null || { echo 0; return; }
+  "$NVIDIA_SMI" --query-compute-apps=pid,used_memory --format=csv,noheader,nounits 2>/dev/null |
+    awk -F', *' '$2 ~ /^[0-9]+$/ {s += $2} END {print s + 0}'; }
+held_by() { "$NVIDIA_SMI" --query-compute-apps=pid,process_name,used_memory --format=csv,noheader 2>/dev/null | tr '\n' ';'; }
+card_free() { local h; h=$(held_mib); [ "$h" -le "$MAX_HELD_MIB" ] && return 0
+  echo "gpu_suite.sh: the card is held by other processes ($h MiB: $(held_by)); $1 (end them, e.g. experiments/gpu_campaign.sh stop, or wait)" >&2
+  return 1; }
+
+# step PERCENT SCRIPT ARGS...: SCRIPT with PERCENT % of the time left (all of it without a budget),
+# not run (said on stderr, no result file) while another process holds the card
 step() { local pct=$1 script=$2; shift 2
+  card_free "$script not run" || return 0
   if [ -z "$DEADLINE" ]; then "$PY" "$HERE/$script" "$@"; return; fi
   local limit=$(( (DEADLINE - SECONDS) * pct / 100 ))
   if [ "$limit" -le 0 ]; then echo "gpu_suite.sh: budget spent, $script not run" >&2; return 0; fi
@@ -55,9 +72,10 @@ step() { local pct=$1 script=$2; shift 2
 CMDBUF="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
 HOPPER40=(bench.py --envs hopper3 --runs 40 --num-envs 100 --iters 20)
 
-if command -v nvidia-smi >/dev/null; then
-  nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
+if command -v "$NVIDIA_SMI" >/dev/null; then
+  "$NVIDIA_SMI" --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
 fi
+card_free "no row of the suite was run" || exit 3
 case "$PHASE" in
   bench)
     step 60 "${HOPPER40[@]}" --runs 40,200 --variant update_unroll=5 --variant fused_adam=true \
