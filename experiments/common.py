@@ -285,6 +285,97 @@ def stat(values) -> dict:
     return {"mean": float(m), "se": float(se), "n": int(np.sum(np.isfinite(values)))}
 
 
+# ----------------------------------------------------------------------------- two-sample power and equivalence
+def _welch_se_df(sd_a: float, sd_b: float, n_a: int, n_b: int) -> tuple[float, float]:
+    """Standard error of mean(a) - mean(b) and the Welch-Satterthwaite degrees of freedom."""
+    va, vb = sd_a ** 2 / n_a, sd_b ** 2 / n_b
+    se = float(np.sqrt(va + vb))
+    df = (va + vb) ** 2 / (va ** 2 / (n_a - 1) + vb ** 2 / (n_b - 1)) if va + vb > 0 else float(n_a + n_b - 2)
+    return se, float(df)
+
+
+def _welch_critical(sd_a: float, sd_b: float, n_a: int, n_b: int, alpha: float, grid: int) -> np.ndarray:
+    """Welch's rejection threshold on |mean(a) - mean(b)|, t_{1-alpha/2}(df_hat) x se_hat, on a
+    grid of the two sample variances' chi-square quantiles (midpoints of ``grid`` equal-probability
+    cells each), normal populations of SDs ``sd_a``, ``sd_b``."""
+    from scipy import stats
+
+    q = (np.arange(grid) + 0.5) / grid
+    va = sd_a ** 2 * stats.chi2.ppf(q, n_a - 1) / (n_a - 1) / n_a  # s_a^2 / n_a
+    vb = sd_b ** 2 * stats.chi2.ppf(q, n_b - 1) / (n_b - 1) / n_b
+    va, vb = va[:, None], vb[None, :]
+    df = (va + vb) ** 2 / (va ** 2 / (n_a - 1) + vb ** 2 / (n_b - 1))
+    return stats.t.ppf(1.0 - alpha / 2.0, df) * np.sqrt(va + vb)
+
+
+def welch_power(diff: float, sd_a: float, sd_b: float, n_a: int, n_b: int, alpha: float = 0.05,
+                method: str = "welch", grid: int = 200) -> float:
+    """Power of the two-sided Welch t-test at level ``alpha`` to detect a true difference of
+    means ``diff`` between normal populations of SDs ``sd_a``, ``sd_b``, ``n_a`` and ``n_b``
+    values a side.
+
+    ``method="welch"``: the test as run (scipy's ``ttest_ind(equal_var=False)``: df estimated
+    from the sample SDs), the probability of rejection integrated over both sample variances
+    (``grid`` x ``grid`` chi-square quantile cells; within ~1e-3 of a Monte-Carlo run). With
+    5 values a side it is a little below the t approximation (0.777 vs 0.80 at its 80 %
+    difference), the Welch test being conservative there (size 0.044 at equal SDs).
+    ``method="t"``: the noncentral-t approximation, the SDs taken as known in Welch-Satterthwaite's
+    df; with equal SDs and n it is the exact power of Student's two-sample test (G*Power,
+    statsmodels' ``TTestIndPower``)."""
+    from scipy import stats
+
+    se, df = _welch_se_df(sd_a, sd_b, n_a, n_b)
+    if method == "t":
+        nc = abs(diff) / se
+        crit = stats.t.ppf(1.0 - alpha / 2.0, df)
+        # P(T' > crit) + P(T' < -crit); the second as P(T'(-nc) > crit), which scipy's nct.cdf
+        # returns as nan far in the tail
+        return float(stats.nct.sf(crit, df, nc) + stats.nct.sf(crit, df, -nc))
+    if method != "welch":
+        raise ValueError(f"method must be 'welch' or 't'; got {method!r}")
+    c = _welch_critical(sd_a, sd_b, n_a, n_b, alpha, grid)
+    return float(np.mean(stats.norm.sf((c - diff) / se) + stats.norm.cdf((-c - diff) / se)))
+
+
+def min_detectable_diff(sd_a: float, sd_b: float, n_a: int, n_b: int, power: float = 0.8,
+                        alpha: float = 0.05, method: str = "welch") -> float:
+    """The smallest true difference of means that the two-sided Welch t-test at level ``alpha``
+    detects with probability ``power`` (:func:`welch_power` solved for the difference), in the
+    units of the SDs. With 5 values a side and equal SDs: 2.08 SDs (``method="t"``: 2.02)."""
+    from scipy import optimize, stats
+
+    se, df = _welch_se_df(sd_a, sd_b, n_a, n_b)
+    if se == 0.0:
+        return 0.0
+    if method == "welch":  # the threshold grid does not depend on the difference: once
+        c = _welch_critical(sd_a, sd_b, n_a, n_b, alpha, 200)
+        f = lambda d: float(np.mean(stats.norm.sf((c - d) / se) + stats.norm.cdf((-c - d) / se))) - power  # noqa: E731
+    else:
+        f = lambda d: welch_power(d, sd_a, sd_b, n_a, n_b, alpha, method) - power  # noqa: E731
+    hi = (stats.t.ppf(1.0 - alpha / 2.0, df) + stats.t.ppf(power, df)) * se * 4.0 + se
+    return float(optimize.brentq(f, 0.0, hi, xtol=1e-10 * se))
+
+
+def tost_welch(a, b, margin: float, alpha: float = 0.05) -> dict:
+    """Two one-sided Welch t-tests (TOST) of equivalence of mean(a) and mean(b) within
+    ``+-margin`` (a margin fixed before looking at the data, e.g. 10 % of the reference side's
+    mean). H0: |mean(a) - mean(b)| >= margin. ``p`` is the larger one-sided p; ``equivalent``
+    when p < alpha, i.e. when the (1 - 2 alpha) Welch interval of the difference lies inside
+    (-margin, margin)."""
+    from scipy import stats
+
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    diff = float(a.mean() - b.mean())
+    se, df = _welch_se_df(float(a.std(ddof=1)), float(b.std(ddof=1)), len(a), len(b))
+    p_lower = float(stats.t.sf((diff + margin) / se, df))  # H0: diff <= -margin
+    p_upper = float(stats.t.cdf((diff - margin) / se, df))  # H0: diff >= +margin
+    q = stats.t.ppf(1.0 - alpha, df) * se
+    p = max(p_lower, p_upper)
+    return {"diff": diff, "margin": float(margin), "p_lower": p_lower, "p_upper": p_upper, "p": p,
+            "df": df, "ci": [diff - q, diff + q], "ci_level": 1.0 - 2.0 * alpha, "alpha": alpha,
+            "equivalent": bool(p < alpha)}
+
+
 def aggregate(ev: dict, metrics: Sequence[str], sweep: bool) -> dict:
     """{metric: {mean, se, n[, alpha]}} over seeds; for a sweep, the best alpha per metric
     (highest mean over seeds) and the full per-alpha breakdown."""

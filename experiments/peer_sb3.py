@@ -24,6 +24,9 @@ Subcommands (``key=value`` arguments after the subcommand)::
     python experiments/peer_sb3.py cross root=/work/peer_runs episodes=10
     # statistics, figures, tables: experiments/results/peer_sb3_hopper/
     python experiments/peer_sb3.py report root=/work/peer_runs
+    # the statistics (Welch, bootstrap, minimum detectable difference, TOST) and table.md again
+    # from a results folder's committed summary.json and cross.json, no run folders needed
+    python experiments/peer_sb3.py restat [family=sac]
     python experiments/peer_sb3.py settings      # the table and both translations
     # the SAC family: the same subcommands with family=sac (and its own root), e.g.
     /work/peer-venv/bin/python experiments/peer_sb3.py sb3 family=sac algos=sac seeds=5 root=/work/peer_runs_sac
@@ -693,18 +696,35 @@ def cmd_cross(a: Args) -> int:
 
 
 # --------------------------------------------------------------------------- report
+EQUIV_MARGIN = 0.10  # the equivalence margin of the TOST, a fraction of the SB3 side's mean, fixed in advance
+POWER = 0.80  # the power at which the minimum detectable difference is given (two-sided, alpha 0.05)
+
+
 def returns_at(curves: Dict[str, Any], step: int) -> np.ndarray:
-    """Each seed's evaluation return at env step ``step``, as measured."""
+    """Each seed's evaluation return at env step ``step``, as measured (seeds in numeric order)."""
     i = curves["steps"].index(step)
-    return np.asarray([v[i] for _, v in sorted(curves["per_seed"].items())], np.float64)
+    return np.asarray([v[i] for _, v in sorted(curves["per_seed"].items(), key=lambda kv: int(kv[0]))], np.float64)
 
 
 def compare(a_vals, b_vals, seed: int = 0) -> Dict[str, Any]:
-    """mean +- SE of both samples, Welch's t-test and the bootstrap interval of mean(a) - mean(b)."""
+    """mean +- SE of both samples, Welch's t-test and the bootstrap interval of mean(a) - mean(b);
+    with 2 or more values a side also the smallest difference Welch's test detects with
+    ``POWER`` at these SDs and seeds (``mde``) and the equivalence test (TOST, Welch) within
+    ``EQUIV_MARGIN`` x mean(b), b the reference (SB3) side (``tost``)."""
+    from experiments.common import min_detectable_diff, tost_welch
+
+    a_vals, b_vals = np.asarray(a_vals, np.float64), np.asarray(b_vals, np.float64)
     ma, sa = mean_se(a_vals)
     mb, sb = mean_se(b_vals)
-    return {"a": {"mean": ma, "se": sa, "n": len(a_vals)}, "b": {"mean": mb, "se": sb, "n": len(b_vals)},
-            "welch": welch(a_vals, b_vals), "bootstrap": bootstrap_diff(a_vals, b_vals, seed=seed)}
+    out = {"a": {"mean": ma, "se": sa, "n": len(a_vals)}, "b": {"mean": mb, "se": sb, "n": len(b_vals)},
+           "welch": welch(a_vals, b_vals), "bootstrap": bootstrap_diff(a_vals, b_vals, seed=seed)}
+    if len(a_vals) > 1 and len(b_vals) > 1:
+        sd_a, sd_b = float(a_vals.std(ddof=1)), float(b_vals.std(ddof=1))
+        out["mde"] = {"power": POWER, "alpha": 0.05, "sd_a": sd_a, "sd_b": sd_b,
+                      "diff": min_detectable_diff(sd_a, sd_b, len(a_vals), len(b_vals), power=POWER),
+                      "test": "two-sided Welch t (df estimated), normal populations at the samples' SDs"}
+        out["tost"] = {"margin_frac_of_b": EQUIV_MARGIN, **tost_welch(a_vals, b_vals, EQUIV_MARGIN * abs(mb))}
+    return out
 
 
 def cmd_report(a: Args) -> int:
@@ -719,10 +739,6 @@ def cmd_report(a: Args) -> int:
     summary: Dict[str, Any] = {"family": a.family, "settings": settings_of(a),
                                "residual_differences": list(FAMILIES[a.family].residual_differences),
                                "methods": {}, "cpu_s": cpu}
-    md = ["| method | engine (curve simulator) | seeds | last step | return there (mean +- SE) | wall s | CPU s |",
-          "|---|---|---:|---:|---:|---:|---:|"]
-    cmp_md = ["| method | step | expectjax - sb3 | Welch t (df) | Welch p | bootstrap 95% CI |",
-              "|---|---:|---:|---:|---:|---:|"]
     csv = ["method,engine,seed,step,return"]
     for algo in a.algos:
         ct = curves_table(root, algo)
@@ -740,40 +756,107 @@ def cmd_report(a: Args) -> int:
                           "simulator": c["simulator"], **({"compile_s": c["compile_s"]} if "compile_s" in c else {}),
                           **({"eval_wall_s": c["eval_wall_s"]} if "eval_wall_s" in c else {}),
                           **({"final_point_source": c["final_point_source"]} if c.get("final_point_source") else {})}
-            state = "" if c["finished"] else " (running)"
-            if (c.get("final_point_source") or "").startswith("cross"):
-                state = " (cross step's MJX episodes)"
-            cs = cpu.get(f"{eng} {algo}")
-            md.append(f"| {algo} | {eng} ({c['simulator']}) | {len(vals)} | {last}{state} | {m:.0f} +- {se:.0f} | "
-                      f"{c['wall_s'] or float('nan'):.0f} | {'-' if cs is None else f'{cs:.0f}'} |")
             for sd, v in sorted(c["per_seed"].items()):
                 csv += [f"{algo},{eng},{sd},{st},{x}" for st, x in zip(c["steps"], v)]
             mat = np.asarray([v for _, v in sorted(c["per_seed"].items())], np.float64)
             cm, cse = plots.mean_se(mat, axis=0)
             fig_curves[f"{eng}, evaluated on {c['simulator'].split(' (')[0]} (n={mat.shape[0]})"] = (c["steps"], cm, cse)
-        if "sb3" in entry and "expectjax" in entry:
-            common = sorted(set(entry["sb3"]["steps"]) & set(entry["expectjax"]["steps"]))
-            if common:
-                step = common[-1]
-                c = compare(returns_at(ct["expectjax"], step), returns_at(ct["sb3"], step))
-                entry["expectjax_minus_sb3"] = {"step": step, **c}
-                cmp_md.append(f"| {algo} | {step} | {c['bootstrap']['diff']:.0f} | {c['welch']['t']:.2f} "
-                              f"({c['welch']['df']:.1f}) | {c['welch']['p']:.3f} | "
-                              f"[{c['bootstrap']['lo']:.0f}, {c['bootstrap']['hi']:.0f}] |")
         summary["methods"][algo] = entry
         plots.learning_curves(fig_curves, title=f"Hopper, {algo}: mean +- SE over seeds",
                               ylabel="deterministic evaluation return", path=res / f"curves_{algo}.png")
-    md += ["", "Each side's evaluation on its own simulator, compared at the largest step both have:", "", *cmp_md]
     cross = root / "cross.json"
-    if cross.exists():
-        md += ["", *cross_table(json.loads(cross.read_text()), summary)]
-    else:
-        md += ["", "Cross-engine 2x2 table: pending (`python experiments/peer_sb3.py cross root=...`, then report)."]
+    md = report_tables(summary, json.loads(cross.read_text()) if cross.exists() else None)
     _write_json(res / "summary.json", summary)
     (res / "curves.csv").write_text("\n".join(csv) + "\n")
     (res / "table.md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
     return 0
+
+
+def cmd_restat(a: Args) -> int:
+    """The statistics and tables again from a results folder's committed ``summary.json`` and
+    ``cross.json`` (no run folders, no training): summary.json and table.md rewritten, the
+    figures and curves.csv left as they are."""
+    from expectjax.io import json_default, write_text_atomic
+
+    res = Path(a.results)
+    text = (res / "summary.json").read_text()
+    summary = json.loads(text)
+    cross = res / "cross.json"
+    md = report_tables(summary, json.loads(cross.read_text()) if cross.exists() else None)
+    lines = text.splitlines()
+    indent = len(lines[1]) - len(lines[1].lstrip(" ")) if len(lines) > 1 else 2  # the file's own indentation
+    write_text_atomic(res / "summary.json", json.dumps(summary, indent=indent or 2, default=json_default))
+    (res / "table.md").write_text("\n".join(md) + "\n")
+    print("\n".join(md))
+    return 0
+
+
+def report_tables(summary: Dict[str, Any], cross: Optional[Dict[str, Any]]) -> List[str]:
+    """table.md's lines from the summary's per-seed returns (and the cross step's rows); the
+    comparisons (``expectjax_minus_sb3``, ``cross``, ``cross_sim_gap``) are (re)computed into
+    ``summary``."""
+    md = ["| method | engine (curve simulator) | seeds | last step | return there (mean +- SE) | wall s | CPU s |",
+          "|---|---|---:|---:|---:|---:|---:|"]
+    cmp_md = ["| method | step | expectjax - sb3 | Welch t (df) | Welch p | bootstrap 95% CI |",
+              "|---|---:|---:|---:|---:|---:|"]
+    for algo, entry in summary["methods"].items():
+        for eng in [e for e in ENGINES if e in entry]:
+            c = entry[eng]
+            last, vals = c["last_step"], np.asarray(c["at_last_step"], np.float64)
+            state = "" if c["finished"] else " (running)"
+            if (c.get("final_point_source") or "").startswith("cross"):
+                state = " (cross step's MJX episodes)"
+            cs = c.get("cpu_s")
+            md.append(f"| {algo} | {eng} ({c['simulator']}) | {len(vals)} | {last}{state} | {c['mean']:.0f} +- "
+                      f"{c['se']:.0f} | {c['wall_s'] or float('nan'):.0f} | {'-' if cs is None else f'{cs:.0f}'} |")
+        if "sb3" in entry and "expectjax" in entry:
+            common = sorted(set(entry["sb3"]["steps"]) & set(entry["expectjax"]["steps"]))
+            if common:
+                step = common[-1]
+                c = compare(returns_at(entry["expectjax"], step), returns_at(entry["sb3"], step))
+                entry["expectjax_minus_sb3"] = {"step": step, **c}
+                cmp_md.append(f"| {algo} | {step} | {c['bootstrap']['diff']:.0f} | {c['welch']['t']:.2f} "
+                              f"({c['welch']['df']:.1f}) | {c['welch']['p']:.3f} | "
+                              f"[{c['bootstrap']['lo']:.0f}, {c['bootstrap']['hi']:.0f}] |")
+    md += ["", "Each side's evaluation on its own simulator, compared at the largest step both have:", "", *cmp_md]
+    if cross is not None:
+        md += ["", *cross_table(cross, summary)]
+    else:
+        md += ["", "Cross-engine 2x2 table: pending (`python experiments/peer_sb3.py cross root=...`, then report)."]
+    md += ["", *power_table(summary)]
+    return md
+
+
+def power_table(summary: Dict[str, Any]) -> List[str]:
+    """What the comparisons could have seen: per comparison of the two trainers (each side on its
+    own simulator; the final policies on C MuJoCo and on MJX), the minimum detectable difference
+    and the TOST at ``EQUIV_MARGIN`` of the SB3 side's mean."""
+    rows = []
+    for algo, entry in summary["methods"].items():
+        if "expectjax_minus_sb3" in entry:
+            c = entry["expectjax_minus_sb3"]
+            rows.append((algo, f"own simulators, step {c['step']}", c))
+        for sim, c in (summary.get("cross") or {}).get(algo, {}).items():
+            rows.append((algo, f"final policies on {'C MuJoCo' if sim == 'mujoco' else 'MJX'}", c))
+    rows = [r for r in rows if "mde" in r[2]]
+    if not rows:
+        return []
+    pct = f"{EQUIV_MARGIN:.0%}".replace("%", " %")
+    md = [f"What these samples can detect (expectjax - sb3): MDE, the smallest true difference the two-sided "
+          f"Welch test at alpha 0.05 finds with {POWER:.0%} power at these SDs and seeds".replace("%", " %")
+          + f"; TOST, two one-sided Welch tests of |difference| < {pct} of the SB3 mean (margin fixed in advance; "
+          f"equivalence shown when p < 0.05, i.e. the 90 % interval lies inside +-margin):", "",
+          "| method | compared | seeds | expectjax - sb3 | SB3 mean | MDE (80 % power) | MDE / SB3 mean "
+          "| margin | 90 % CI | TOST p | equivalent |",
+          "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for algo, what, c in rows:
+        t, mb = c["tost"], c["b"]["mean"]
+        md.append(f"| {algo} | {what} | {c['a']['n']} + {c['b']['n']} | {t['diff']:.0f} | {mb:.0f} | "
+                  f"{c['mde']['diff']:.0f} | {c['mde']['diff'] / abs(mb):.0%} | {t['margin']:.0f} | "
+                  f"[{t['ci'][0]:.0f}, {t['ci'][1]:.0f}] | {t['p']:.2f} | {'yes' if t['equivalent'] else 'no'} |"
+                  .replace("%", " %"))
+    return md
 
 
 def cross_table(cross: Dict[str, Any], summary: Dict[str, Any]) -> List[str]:
@@ -798,19 +881,27 @@ def cross_table(cross: Dict[str, Any], summary: Dict[str, Any]) -> List[str]:
             a, b = cells[("expectjax", sim)], cells[("sb3", sim)]
             if len(a) > 1 and len(b) > 1:
                 summary["cross"][algo][sim] = compare(a, b)
-    md += ["", "Per policy, MJX minus C MuJoCo from the same initial states (mean +- SE over policies; largest |difference|):",
-           "", "| method | trained by | policies | MJX - C MuJoCo | max abs |", "|---|---|---:|---:|---:|"]
+    md += ["", "Per policy, MJX minus C MuJoCo from the same initial states (mean +- SE over policies of the "
+           f"{cross['episodes']}-episode means' difference; largest |difference| of those means and of single "
+           "episodes):",
+           "", "| method | trained by | policies | MJX - C MuJoCo | max abs (mean) | max abs (one episode) |",
+           "|---|---|---:|---:|---:|---:|"]
     summary["cross_sim_gap"] = {}
     for algo in sorted({r["algo"] for r in rows}):
         for tr in ENGINES:
-            by = {sim: {r["seed"]: r["mean"] for r in rows if r["algo"] == algo and r["trained_on"] == tr
+            by = {sim: {r["seed"]: r for r in rows if r["algo"] == algo and r["trained_on"] == tr
                         and r["scored_on"] == sim} for sim in ("mujoco", "mjx")}
             both = sorted(set(by["mujoco"]) & set(by["mjx"]))
             if both:
-                d = np.asarray([by["mjx"][sd] - by["mujoco"][sd] for sd in both])
+                d = np.asarray([by["mjx"][sd]["mean"] - by["mujoco"][sd]["mean"] for sd in both])
+                ep = [np.abs(np.asarray(by["mjx"][sd]["returns"]) - np.asarray(by["mujoco"][sd]["returns"])).max()
+                      for sd in both
+                      if len(by["mjx"][sd].get("returns", [])) == len(by["mujoco"][sd].get("returns", [])) > 0]
                 m, se = mean_se(d)
-                summary["cross_sim_gap"][f"{algo} {tr}"] = {"seeds": both, "mjx_minus_mujoco": d.tolist()}
-                md.append(f"| {algo} | {tr} | {len(both)} | {m:.1f} +- {se:.1f} | {np.abs(d).max():.1f} |")
+                summary["cross_sim_gap"][f"{algo} {tr}"] = {"seeds": both, "mjx_minus_mujoco": d.tolist(),
+                                                            **({"max_abs_episode": float(max(ep))} if ep else {})}
+                md.append(f"| {algo} | {tr} | {len(both)} | {m:.1f} +- {se:.1f} | {np.abs(d).max():.1f} | "
+                          f"{f'{max(ep):.1f}' if ep else '-'} |")
     md += ["", "| method | scored on | expectjax - sb3 | Welch p | bootstrap 95% CI |", "|---|---|---:|---:|---:|"]
     for algo, d in summary["cross"].items():
         for sim, c in d.items():
@@ -829,7 +920,8 @@ def cmd_settings(a: Args) -> int:
     return 0
 
 
-COMMANDS = {"sb3": cmd_sb3, "engine": cmd_engine, "cross": cmd_cross, "report": cmd_report, "settings": cmd_settings}
+COMMANDS = {"sb3": cmd_sb3, "engine": cmd_engine, "cross": cmd_cross, "report": cmd_report, "restat": cmd_restat,
+            "settings": cmd_settings}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
