@@ -16,7 +16,11 @@ when ``path`` is given. Inputs are plain numbers, so notebooks can call these on
   bands, the paper's cells as points;
 * :func:`value_estimates` - the critic's estimate Q(s, mu(s)) against the discounted return that
   followed, over training (the TD3 paper's overestimation figure), with
-  :func:`value_estimates_from_evals` to read them from evals.jsonl rows and eval.json.
+  :func:`value_estimates_from_evals` to read them from evals.jsonl rows and eval.json;
+* :func:`value_bias_along_training` - the same per run (a row of panels per method / alpha, a
+  line per seed) with the training batch's estimate beside it, so a collapse shows when and
+  how it starts, with :func:`value_bias_by_run` to read them from evals.jsonl, eval.json and
+  the training curve's rows.
 """
 
 from __future__ import annotations
@@ -40,6 +44,8 @@ __all__ = [
     "campaign_vs_alpha",
     "value_estimates",
     "value_estimates_from_evals",
+    "value_bias_by_run",
+    "value_bias_along_training",
     "mean_se",
     "save",
 ]
@@ -312,6 +318,7 @@ def value_estimates_from_evals(rows: Sequence[Mapping], final: Optional[Mapping]
 def value_estimates(series: Mapping[str, tuple], *, title: str = "", path=None) -> Figure:
     """Left: the critic's average estimate Q(s, mu(s)) (solid) and the discounted return that
     followed (dashed), over training, one colour per method; right: their difference (the bias).
+    Values spanning orders of magnitude (a diverged critic) get symmetric-log axes.
     ``series[label] = (steps, q mean, q se, g mean, g se)``."""
     fig = Figure(figsize=(10, 3.6), layout="constrained")
     ax, bx = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
@@ -322,6 +329,9 @@ def value_estimates(series: Mapping[str, tuple], *, title: str = "", path=None) 
         ax.fill_between(x, np.asarray(qm) - qs, np.asarray(qm) + qs, color=color, alpha=0.15, lw=0)
         ax.plot(x, gm, color=color, ls="--", marker="x", ms=3, label=f"{label}: return")
         bx.plot(x, np.asarray(qm) - np.asarray(gm), color=color, marker="o", ms=3, label=label)
+    if _wide_range([v for (_, qm, _, gm, _) in series.values() for v in (qm, gm)], 10.0):  # a diverged critic
+        for a in (ax, bx):
+            a.set_yscale("symlog", linthresh=10.0)
     for a in (ax, bx):
         _steps_axis(a)
         a.grid(alpha=0.3)
@@ -332,6 +342,106 @@ def value_estimates(series: Mapping[str, tuple], *, title: str = "", path=None) 
     bx.set_title("value-estimation bias", fontsize=9)
     ax.legend(fontsize=6, ncol=2)
     bx.legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _finish(fig, path)
+
+
+def value_bias_by_run(evals: Sequence[Mapping], final: Optional[Mapping] = None, final_step: Optional[int] = None,
+                      curve: Sequence[Mapping] = (), *, group=None) -> dict[str, dict]:
+    """Per run, over training: ``{label: {seed: {"step", "q", "g", "rel_bias"} arrays of the
+    evaluations, "batch_step", "batch_q" arrays of the training chunks}}``. ``evals``: evals.jsonl
+    rows with a ``value_bias`` entry; ``final`` (an eval.json dict) adds its runs at ``final_step``;
+    ``curve``: the training curve's rows (``step``, ``seed``, ``alpha``, ``q``: the critic's mean
+    estimate on the sampled batch; rows without ``q``, before learning starts, are left out).
+    ``group(row) -> label`` as in :func:`curves_from_metrics`; a run is keyed by its ``seed``
+    (its ``run`` index where it has none)."""
+    if group is None:
+        group = lambda r: "all" if r.get("alpha") is None else f"alpha={r['alpha']:g}"  # noqa: E731
+    seed = lambda r: int(r["seed"] if r.get("seed") is not None else r["run"])  # noqa: E731
+    ev = [r for r in evals if r.get("value_bias")]
+    if final is not None and final_step is not None:
+        ev = ev + [{**r, "step": final_step} for r in final.get("runs", []) if r.get("value_bias")]
+    pts: dict[str, dict[int, dict[str, list]]] = {}
+
+    def slot(r):
+        return pts.setdefault(group(r), {}).setdefault(seed(r), {"eval": [], "batch": []})
+
+    for r in ev:
+        vb = r["value_bias"]
+        q, g = vb.get("q"), vb.get("g")
+        if q is None or g is None:
+            continue
+        rel = vb.get("rel_bias")
+        if rel is None:
+            rel = (q - g) / abs(g) if g else np.nan
+        slot(r)["eval"].append((int(r["step"]), q, g, rel))
+    for r in curve:
+        if r.get("q") is not None:
+            slot(r)["batch"].append((int(r["step"]), float(r["q"])))
+    out: dict[str, dict] = {}
+    for label, by_seed in pts.items():
+        out[label] = {}
+        for sd in sorted(by_seed):
+            e = np.array(sorted(by_seed[sd]["eval"]), float).reshape(-1, 4)
+            b = np.array(sorted(by_seed[sd]["batch"]), float).reshape(-1, 2)
+            out[label][sd] = {"step": e[:, 0], "q": e[:, 1], "g": e[:, 2], "rel_bias": e[:, 3],
+                              "batch_step": b[:, 0], "batch_q": b[:, 1]}
+    return out
+
+
+def _wide_range(values, linthresh: float) -> bool:
+    """Whether a panel's values span so many orders of magnitude that a linear axis would flatten
+    all but the largest (a diverging critic): the largest above 20x the median magnitude."""
+    v = np.abs(np.concatenate([np.asarray(x, float).ravel() for x in values] or [np.zeros(0)]))
+    v = v[np.isfinite(v)]
+    return v.size > 0 and v.max() > max(20.0 * np.median(v), 10.0 * linthresh)
+
+
+def value_bias_along_training(panels: Mapping[str, Mapping[int, Mapping]], *, title: str = "",
+                              path=None) -> Figure:
+    """A row per ``panels`` label (a method, or one alpha of a sweep), a line per seed (one colour
+    per seed across the figure). Left: the evaluation's critic estimate Q(s, mu(s)) (solid, dots)
+    and the discounted return that followed (dashed, crosses), and the training batches' mean
+    estimate per chunk (thin; the training curve's q: Q(s, a) at the batch's actions, averaged
+    over the critics and heads, so AutoExpectRL's covers every arm's head); right: the relative bias (Q - G) / |G|. An axis whose values span
+    orders of magnitude is symmetric-log (linear near zero). ``panels[label][seed]`` as
+    :func:`value_bias_by_run` returns."""
+    labels = list(panels)
+    n = max(len(labels), 1)
+    fig = Figure(figsize=(10, 2.5 * n + 0.6), layout="constrained")
+    axes = [(fig.add_subplot(n, 2, 2 * i + 1), fig.add_subplot(n, 2, 2 * i + 2)) for i in range(len(labels))]
+    seeds = sorted({sd for lab in labels for sd in panels[lab]})
+    color = {sd: f"C{i % 10}" for i, sd in enumerate(seeds)}
+    for (ax, bx), label in zip(axes, labels):
+        runs = panels[label]
+        for sd, r in runs.items():
+            c = color[sd]
+            ax.plot(r["batch_step"], r["batch_q"], color=c, lw=0.7, alpha=0.6)
+            ax.plot(r["step"], r["q"], color=c, marker="o", ms=3, lw=1.2)
+            ax.plot(r["step"], r["g"], color=c, marker="x", ms=4, ls="--", lw=1)
+            bx.plot(r["step"], r["rel_bias"], color=c, marker="o", ms=3)
+        if _wide_range([r[k] for r in runs.values() for k in ("q", "g", "batch_q")], 10.0):
+            ax.set_yscale("symlog", linthresh=10.0)
+        if _wide_range([r["rel_bias"] for r in runs.values()], 1.0):
+            bx.set_yscale("symlog", linthresh=1.0)
+        bx.axhline(0.0, color="k", lw=0.8)
+        for a in (ax, bx):
+            _steps_axis(a)
+            a.grid(alpha=0.3)
+        ax.set_ylabel("value (discounted)")
+        ax.set_title(f"{label}: Q (solid), return G (dashed), batch Q (thin)", fontsize=9)
+        bx.set_ylabel("(Q - G) / |G|")
+        bx.set_title(f"{label}: relative bias (> 0: overestimation)", fontsize=9)
+    if axes:
+        from matplotlib.lines import Line2D
+
+        styles = [Line2D([], [], color="k", marker="o", ms=3), Line2D([], [], color="k", marker="x", ls="--"),
+                  Line2D([], [], color="k", lw=0.7, alpha=0.6)]
+        axes[0][0].legend(styles, ["eval Q(s, mu(s))", "eval discounted return G",
+                                   "training batch Q (mean over critics, heads)"], fontsize=7)
+        handles = [Line2D([], [], color=color[sd], marker="o", ms=3) for sd in seeds]
+        axes[0][1].legend(handles, [f"seed {sd}" for sd in seeds], fontsize=7, ncol=2 if len(seeds) > 5 else 1)
     if title:
         fig.suptitle(title, fontsize=10)
     return _finish(fig, path)

@@ -22,9 +22,17 @@
 # stop: SIGTERM to the queue: the training in flight checkpoints and exits (resumable), the
 #   rest of the queue does not start.
 #
-# Example: Table 1's hopper cells, one invocation per method:
-#   for m in expectrl td3 auto; do set -- "$@" "$m" "reproduce.py table=1 envs=hopper methods=$m progress=false"; done
+# On a remote machine that copies the working tree afresh at each call, a campaign's out= must
+#   lie in an ignored folder (runs/ is ignored: out=runs/results/NAME) or be synced (sync,
+#   above) before the next call: the copy removes untracked files that the local tree lacks, so
+#   an out= under experiments/results written there is gone at the next call, finished cells
+#   and report with it (a rerun collects a cell again only from a work= folder that is still
+#   there, else trains it again). Copy the synced folder into experiments/results to commit it.
+#
+# Example: Table 1's hopper cells, one invocation per method, into one out= (one report of all):
+#   for m in expectrl td3 auto; do set -- "$@" "$m" "reproduce.py table=1 envs=hopper methods=$m out=runs/results/hopper progress=false"; done
 #   bash experiments/gpu_campaign.sh start "$@"
+#   OUT=FOLDER bash experiments/gpu_campaign.sh sync 540   # FOLDER/runs/results/hopper: cells, table, figures
 set -u
 PY=${PY:-python}
 ROOT=$(cd "$(dirname "$0")/.." && pwd)

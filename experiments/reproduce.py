@@ -17,14 +17,17 @@ the set's grid for Table 2) and the value-estimation-bias diagnostic (eval.json'
   ``eval_every`` evaluations), curve.csv (training curve per chunk), config.json, runs.json
   and summary.json; the cell folder appears at once (written aside, then renamed) when the
   cell finishes. ``<table>.md`` / ``<table>.json`` and ``figures/`` (per env: return vs alpha,
-  training curves, the critic's estimate against the return that followed, and an
-  AutoExpectRL cell's arm probabilities) are rewritten from every finished cell at the end of
-  each invocation.
+  training curves, the critic's estimate against the return that followed, the same per run
+  beside the training batch's estimate, and an AutoExpectRL cell's arm probabilities) are
+  rewritten at the end of each invocation from every finished cell of the table in ``out=``,
+  the invocation's and those of earlier ones (e.g. one invocation per method: ``methods=expectrl``,
+  then ``methods=td3``, ... give one table, one set of orderings and figures).
 * ``work=`` (default ``runs/reproduction/<out's name>``, ignored by git): the training folders
   with their checkpoints and parameters.
 
 A rerun skips finished cells (their cell.json holds the same settings; other settings in the
-same ``out=`` are refused), continues an interrupted one from its last checkpoint
+same ``out=`` are refused: a cell's own, and those every cell of one table shares with the other
+finished cells of that table, see ``SHARED``), continues an interrupted one from its last checkpoint
 (``expectjax.run resume=``, bit-exact), and trains the rest. ``max_minutes=`` stops cleanly: no
 new cell starts after the limit, and a training in flight gets SIGTERM, finishes its chunk,
 checkpoints and exits; so does a SIGTERM sent to this script (``timeout``, a scheduler). A
@@ -269,6 +272,77 @@ def make_cells(args: Args, extra: list[str]) -> tuple[Budget, list[Cell]]:
     return b, cells
 
 
+#: settings every cell of one table in one ``out=`` shares (one report, one budget line); steps
+#: and eval_every per env (PER_ENV); num_envs except in table=numenvs, whose cells differ by it
+SHARED = ("seeds", "num_envs", "episodes", "grid", "nominal_only", "run_args")
+PER_ENV = ("steps", "eval_every")
+
+
+def cell_from_settings(settings: dict) -> Optional[Cell]:
+    """The Cell a finished cell.json's "settings" describe; None for one this version cannot
+    rebuild (a field missing, an unknown method)."""
+    names = {f.name for f in dataclasses.fields(Cell)}
+    if settings.get("method") not in METHODS:
+        return None
+    try:
+        return Cell(**{**{k: v for k, v in settings.items() if k in names},
+                       "alphas": tuple(settings["alphas"]), "run_args": tuple(settings["run_args"])})
+    except (KeyError, TypeError):
+        return None
+
+
+def finished_cells(out: Path, table: str) -> list[Cell]:
+    """The finished cells of ``table`` in ``out`` (``cells/<env>/<method>/cell.json``), rebuilt
+    from their settings; a folder whose settings name another cell (a copy, a ``.tmp`` one
+    being written) is left out."""
+    found = []
+    for p in sorted((out / "cells").glob("*/*/cell.json")):
+        c = cell_from_settings((_read_json(p) or {}).get("settings") or {})
+        if c is not None and c.table == table and c.id == f"{p.parent.parent.name}/{p.parent.name}":
+            found.append(c)
+    return found
+
+
+def cell_order(table: str):
+    """Sort key of a report's cells: env (the paper's table order, the toy last), then METHODS
+    order, then num_envs: the same whichever invocation writes the report."""
+    envs = list(paper.TABLE2 if table == "2" else paper.TABLE1) + [common.TOY_ENV]
+    methods = list(METHODS)
+    return lambda c: (envs.index(c.env) if c.env in envs else len(envs), c.env, methods.index(c.method), c.num_envs)
+
+
+def report_cells(out: Path, table: str, cells: list[Cell]) -> list[Cell]:
+    """The invocation's cells and every other finished cell of ``table`` in ``out``, in
+    ``cell_order``."""
+    ids = {c.id for c in cells}
+    return sorted(list(cells) + [c for c in finished_cells(out, table) if c.id not in ids], key=cell_order(table))
+
+
+def check_settings(out: Path, table: str, cells: list[Cell]) -> None:
+    """Refuses (ArgError) an invocation whose cells' settings differ from those finished in
+    ``out``: the same cell's, or what a table's cells share (SHARED, PER_ENV) with the other
+    finished cells of the table."""
+    for c in cells:
+        got = _read_json(out / "cells" / c.id / "cell.json")
+        if got is not None and got["settings"] != c.settings():
+            diff = sorted(k for k in c.settings() if got["settings"].get(k) != c.settings()[k])
+            raise common.ArgError(f"{out / 'cells' / c.id} holds a finished cell with other settings ({', '.join(diff)}); "
+                                  "use another out= (and work=) for another budget")
+    ids = {c.id for c in cells}
+    shared = tuple(k for k in SHARED if not (table == "numenvs" and k == "num_envs"))
+    by_env = {c.env: c for c in cells}
+    for f in finished_cells(out, table):
+        if f.id in ids:
+            continue
+        mine = by_env.get(f.env)
+        diff = [k for k in shared if getattr(f, k) != getattr(cells[0], k)]
+        diff += [k for k in PER_ENV if mine is not None and getattr(f, k) != getattr(mine, k)]
+        if diff:
+            raise common.ArgError(f"{out / 'cells' / f.id} holds a finished cell of table={table} with other settings "
+                                  f"({', '.join(diff)}); the table of one out= holds one campaign: use another out= "
+                                  "(and work=) for other settings")
+
+
 # ------------------------------------------------------------------------- the runner
 class Stop:
     """SIGTERM / SIGINT to this script: stop cleanly (forwarded to the trainer in flight)."""
@@ -455,13 +529,7 @@ def run_campaign(args: Args, extra: list[str]) -> int:
         for c in cells:
             print(f"{c.id}: {sys.executable} -m expectjax.run {' '.join(c.argv(work / c.id, args.progress))}")
         return 0
-    # refuse to mix settings in one out= before anything runs
-    for c in cells:
-        got = _read_json(out / "cells" / c.id / "cell.json")
-        if got is not None and got["settings"] != c.settings():
-            diff = sorted(k for k in c.settings() if got["settings"].get(k) != c.settings()[k])
-            raise common.ArgError(f"{out / 'cells' / c.id} holds a finished cell with other settings ({', '.join(diff)}); "
-                                  "use another out= (and work=) for another budget")
+    check_settings(out, args.table, cells)  # refuse to mix settings in one out= before anything runs
     t0 = time.time()
     deadline = None if args.max_minutes is None else t0 + 60.0 * args.max_minutes
     status: dict[str, str] = {}
@@ -501,7 +569,7 @@ def run_campaign(args: Args, extra: list[str]) -> int:
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
-    report = write_report(args, budget, cells, status)
+    report = write_report(args, budget, report_cells(out, args.table, cells), status)
     print(report)
     n_done = sum(v == "done" for v in status.values())
     common.log(f"{n_done}/{len(cells)} cells done in {time.time() - t0:.0f} s; wrote {out / (report_name(args) + '.md')}")
@@ -577,14 +645,17 @@ def paper_verdict(a, b, strict: bool) -> str:
 
 
 def write_report(args: Args, budget: Budget, cells: list[Cell], status: dict) -> str:
+    """Writes ``<table>.md`` / ``.json`` and ``figures/`` of ``cells`` (run_campaign passes
+    ``report_cells``: the invocation's and the other finished ones in out=) and returns the text."""
     out = Path(args.out)
     loaded = {c.id: load_cell(out, c) for c in cells}
     envs = list(dict.fromkeys(c.env for c in cells))
+    order = cell_order(args.table)
     md = [f"# Reproduction campaign: {report_name(args)} ({budget.label})", ""]
     c0 = cells[0]
     md += [f"Budget: {c0.steps:,} env steps per run, {c0.seeds} seeds, num_envs={c0.num_envs if args.table != 'numenvs' else args.num_envs_list}, "
            f"{c0.episodes} deterministic evaluation episodes" + ("" if c0.nominal_only else f" per point of the {c0.grid}-point grid")
-           + f"; ExpectRL alphas {', '.join(f'{a:g}' for a in (args.alphas or budget.alphas))}"
+           + f"; ExpectRL alphas {_alphas_text(cells, args.alphas or budget.alphas)}"
            + (f"; trainer overrides: {' '.join(c0.run_args)}" if c0.run_args else "") + ".",
            "Ours: mean ± standard error over seeds (returns in the paper's units, x 10^3 for the MuJoCo envs); "
            "the paper's cell (3M steps / the protocol's budget, 10 seeds) beside it. "
@@ -601,6 +672,7 @@ def write_report(args: Args, budget: Budget, cells: list[Cell], status: dict) ->
     for env in envs:
         unit = paper.scale(env)
         env_cells, env_loaded = derived_single(args.table, {c.id: c for c in cells if c.env == env}, loaded)
+        env_cells = dict(sorted(env_cells.items(), key=lambda kv: order(kv[1])))  # a derived row in METHODS order
         stats: dict[str, dict] = {}
         for cid, c in env_cells.items():
             if env_loaded[cid] is not None:
@@ -657,6 +729,15 @@ def write_report(args: Args, budget: Budget, cells: list[Cell], status: dict) ->
     common.write_text_atomic(out / f"{report_name(args)}.md", text)
     common.write_json_atomic(out / f"{report_name(args)}.json", result)
     return text
+
+
+def _alphas_text(cells: list[Cell], default) -> str:
+    """The ExpectRL cells' sweep ("0.2, 0.3"; per env where they differ), else ``default``'s."""
+    sweeps = {c.env: c.alphas for c in cells if c.method == "expectrl"}
+    txt = lambda a: ", ".join(f"{x:g}" for x in a)  # noqa: E731
+    if len(set(sweeps.values())) > 1:
+        return "; ".join(f"{txt(a)} ({env})" for env, a in sweeps.items())
+    return txt(next(iter(sweeps.values())) if sweeps else default)
 
 
 def _g(d: Optional[dict], k: str) -> str:
@@ -804,6 +885,20 @@ def make_figures(args: Args, env: str, env_cells: dict, loaded: dict, stats: dic
         p = fig_dir / f"{env}_value_bias.png"
         plots.value_estimates(qg, title=f"{env}: critic estimate vs discounted return ({args.budget})", path=p)
         figs.append(p)
+    # the same per run, beside the training batch's estimate (curve.csv's q): when a collapse starts
+    runs = {}
+    for cid, c in env_cells.items():
+        if loaded[cid] is None or isinstance(c, DerivedCell):
+            continue
+        group = (lambda r, lab=c.label: lab if r.get("alpha") is None else f"{lab} α={r['alpha']:g}")
+        runs.update(plots.value_bias_by_run(loaded[cid]["evals"], loaded[cid]["eval"], c.steps,
+                                            _curve_rows(Path(args.out) / "cells" / cid / "curve.csv"), group=group))
+    if runs:
+        p = fig_dir / f"{env}_value_bias_along_training.png"
+        plots.value_bias_along_training(
+            runs, title=f"{env}: per run, the critic's estimate on the evaluation states vs the discounted return "
+                        f"that followed, and on the training batches ({args.budget})", path=p)
+        figs.append(p)
     # AutoExpectRL: its bandit's arm probabilities over training, one panel per seed
     for cid, c in env_cells.items():
         cfg = _read_json(Path(args.out) / "cells" / cid / "config.json")
@@ -829,6 +924,8 @@ def _curve_rows(path: Path) -> list[dict]:
         for r in csv.DictReader(f):
             rows.append({"step": int(r["step"]), "alpha": float(r["alpha"]) if r["alpha"] else None,
                          "return": float(r["return"]) if r["return"] else None, "run": int(r["run"]),
+                         "seed": int(r["seed"]) if r.get("seed") else None,
+                         "q": float(r["q"]) if r.get("q") else None,
                          "arm_probs": [float(x) for x in r["arm_probs"].split()] if r.get("arm_probs") else None})
     return rows
 

@@ -69,7 +69,8 @@ def test_campaign_interrupted_and_resumed(tmp_path, capfd, monkeypatch):
     td3 = json.loads((out / "cells" / "pointmass" / "td3" / "cell.json").read_text())
     assert td3["runs"][0]["value_bias"]["critic"].startswith("Q1")
     figs = sorted(p.name for p in (out / "figures").iterdir())
-    assert figs == ["pointmass_learning_curves.png", "pointmass_nominal_vs_alpha.png", "pointmass_value_bias.png"]
+    assert figs == ["pointmass_learning_curves.png", "pointmass_nominal_vs_alpha.png", "pointmass_value_bias.png",
+                    "pointmass_value_bias_along_training.png"]
     assert all((out / "figures" / f).read_bytes()[:8] == PNG for f in figs)
     # 4. other settings in the same out= are refused before anything runs
     with pytest.raises(reproduce.common.ArgError, match="other settings"):
@@ -180,3 +181,103 @@ def test_auto_cell_gets_its_arm_probabilities_figure(tmp_path, monkeypatch):
     (folder / "curve.csv").write_text(reproduce.curve_csv([{"step": 200, "run": 0, "seed": 0, "return": 1.0}]))
     figs = reproduce.make_figures(args, "pointmass", {cell.id: cell}, loaded, {}, {}, tmp_path / "figures2")
     assert "pointmass_auto_arm_probs.png" not in [p.name for p in figs]
+
+
+def fake_finished_cell(out: Path, cell, q_scale: float = 1.0) -> None:
+    """A finished cell's files as collect_cell writes them (cell.json, eval.json, evals.jsonl,
+    curve.csv) with made-up scores: run r's nominal return 10 (r + 1), its critic's estimate
+    q_scale x its return that followed."""
+    folder = out / "cells" / cell.id
+    folder.mkdir(parents=True)
+    runs = [(i, s, a) for i, (a, s) in enumerate((a, s) for a in (cell.alphas or (None,)) for s in range(cell.seeds))]
+
+    def vb(i, step):
+        g = 5.0 + i + step / cell.steps
+        return {"critic": "the one critic", "q": q_scale * g, "q_min": q_scale * g, "g": g, "bias": (q_scale - 1) * g,
+                "bias_min": (q_scale - 1) * g, "rel_bias": q_scale - 1, "q0": q_scale * g, "g0": g}
+
+    rows = [{"index": i, "seed": s, "alpha": a, "nominal": 10.0 * (i + 1), "worst": None, "average": None,
+             "value_bias": vb(i, cell.steps)} for i, s, a in runs]
+    (folder / "cell.json").write_text(json.dumps({"settings": cell.settings(), "status": "done", "finished": "now",
+                                                  "device": "cpu", "runs": rows}))
+    (folder / "eval.json").write_text(json.dumps({"eval": {"device": "cpu"}, "runs": rows}))
+    steps = range(cell.eval_every, cell.steps, cell.eval_every)
+    (folder / "evals.jsonl").write_text("".join(json.dumps({"step": t, "run": i, "seed": s, "alpha": a, "nominal": 1.0,
+                                                            "value_bias": vb(i, t)}) + "\n" for t in steps for i, s, a in runs))
+    chunks = range(200, cell.steps + 1, 200)
+    (folder / "curve.csv").write_text(reproduce.curve_csv([{"step": t, "run": i, "seed": s, "alpha": a, "return": float(t),
+                                                            "q": q_scale * t / 100} for t in chunks for i, s, a in runs]))
+
+
+def test_one_report_over_the_invocations_of_one_out(tmp_path, monkeypatch):
+    """A campaign run as one invocation per method gives one report: after a td3-only invocation
+    (its cell already finished, so nothing trains), the table holds the ExpectRL cell of the
+    earlier invocation, the orderings that need both and figures of both; cells stay in env,
+    then METHODS order; finished cells of other settings are refused; a folder being written
+    (.tmp) or of another table is not read."""
+    from expectjax import plots
+
+    args, extra = reproduce.parse(argv(tmp_path))
+    _, (td3, ex) = reproduce.make_cells(args, extra)
+    out = Path(args.out)
+    fake_finished_cell(out, ex, q_scale=2.0)
+    fake_finished_cell(out, td3)
+    tmp = out / "cells" / "pointmass" / "auto.tmp"
+    tmp.mkdir()
+    (tmp / "cell.json").write_text(json.dumps({"settings": {**td3.settings(), "method": "auto", "algo": "auto"}}))
+    other = out / "cells" / "pointmass" / "expectrl_ne10"
+    other.mkdir()
+    (other / "cell.json").write_text(json.dumps({"settings": {**ex.settings(), "table": "numenvs", "suffix": "_ne10"}}))
+    curves = {}
+    real = plots.learning_curves
+    monkeypatch.setattr(plots, "learning_curves", lambda c, **kw: (curves.update(c), real(c, **kw))[1])
+    assert reproduce.run(argv(tmp_path, "methods=td3")) == 0
+    md = (out / "table1_reduced.md").read_text()
+    assert "| TD3 twin critic | done |" in md and "| ExpectRL | done |" in md and "ExpectRL α=0.4" in md
+    assert md.index("| TD3 twin critic |") < md.index("| ExpectRL |")  # METHODS order
+    assert "ExpectRL alphas 0.2, 0.4" in md and "not in this campaign (expectrl)" not in md
+    assert "| ExpectRL (best α) >= TD3 twin critic | yes (beyond 2 SE) |" in md  # 35 ± 5 vs 15 ± 5
+    assert "| AutoExpectRL >= TD3 twin critic | not in this campaign (auto) |" in md
+    assert "| ExpectRL α=0.2 | the one |" in md  # the diagnostic's rows of the earlier cell
+    res = json.loads((out / "table1_reduced.json").read_text())
+    assert list(res["cells"]) == ["pointmass/td3", "pointmass/expectrl"]
+    assert res["envs"]["pointmass"]["orderings"]["ExpectRL (best α) >= TD3 twin critic"]["holds"] is True
+    assert set(res["envs"]["pointmass"]["stats"]) == {"td3", "expectrl"}
+    assert [Path(p).name for p in res["figures"]] == [
+        "pointmass_nominal_vs_alpha.png", "pointmass_learning_curves.png", "pointmass_value_bias.png",
+        "pointmass_value_bias_along_training.png"]
+    assert set(curves) == {"TD3 twin critic", "ExpectRL α=0.2", "ExpectRL α=0.4"}
+    # the next invocation of the same out= with other settings shared by the table is refused
+    with pytest.raises(reproduce.common.ArgError, match=r"expectrl holds a finished cell of table=1 with other settings \(seeds\)"):
+        reproduce.run(argv(tmp_path, "methods=auto", "seeds=3"))
+
+
+def test_value_bias_along_training_figure(tmp_path, monkeypatch):
+    """figures/<env>_value_bias_along_training.png: a row per method / alpha, a line per seed of
+    the evaluations' Q, G and relative bias (evals.jsonl, then eval.json at the cell's last step)
+    and of the training batches' q (curve.csv)."""
+    from expectjax import plots
+
+    args, extra = reproduce.parse(argv(tmp_path))
+    _, cells = reproduce.make_cells(args, extra)
+    out = Path(args.out)
+    for c in cells:
+        fake_finished_cell(out, c, q_scale=2.0 if c.method == "expectrl" else 0.5)
+    loaded = {c.id: reproduce.load_cell(out, c) for c in cells}
+    got = {}
+    real = plots.value_bias_along_training
+    monkeypatch.setattr(plots, "value_bias_along_training", lambda p, **kw: (got.update(p), real(p, **kw))[1])
+    figs = reproduce.make_figures(args, "pointmass", {c.id: c for c in cells}, loaded, {}, {}, tmp_path / "figures")
+    p = tmp_path / "figures" / "pointmass_value_bias_along_training.png"
+    assert p in figs and p.read_bytes()[:8] == PNG
+    assert list(got) == ["TD3 twin critic", "ExpectRL α=0.2", "ExpectRL α=0.4"] and all(set(v) == {0, 1} for v in got.values())
+    run = got["ExpectRL α=0.4"][1]  # run index 3
+    np.testing.assert_array_equal(run["step"], [400, 600])
+    np.testing.assert_allclose(run["g"], [5 + 3 + 400 / 600, 5 + 3 + 1])
+    np.testing.assert_allclose(run["q"], 2 * run["g"])
+    np.testing.assert_allclose(run["rel_bias"], [1.0, 1.0])
+    np.testing.assert_array_equal(run["batch_step"], [200, 400, 600])
+    np.testing.assert_allclose(run["batch_q"], [4.0, 8.0, 12.0])
+    np.testing.assert_allclose(got["TD3 twin critic"][0]["rel_bias"], [-0.5, -0.5])
+    fig = real(got)
+    assert len(fig.axes) == 2 * 3
