@@ -1,9 +1,15 @@
 PY ?= python
 
-.PHONY: install test test-fast bench smoke gpu-bench
+.PHONY: install install-latest test test-fast bench smoke gpu-bench
 
+# the package and its test dependencies at the versions the suite passed on (constraints.txt)
 install:
-	$(PY) -m pip install -e ".[test]"
+	$(PY) -m pip install -c constraints.txt -e ".[test]"
+
+# the newest releases inside pyproject.toml's ranges (a new mujoco or jax, tried on purpose):
+# in a fresh virtual environment, then make test; docs/long_runs.md#versions says what moved before
+install-latest:
+	$(PY) -m pip install --upgrade --upgrade-strategy eager -e ".[test]"
 
 # two to four worker processes, one test file each at a time (a file's compiled fixtures stay in
 # one worker); the workers share the session's compilation cache (tests/conftest.py)

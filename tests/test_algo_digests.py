@@ -8,13 +8,17 @@ replay contents, the env slots' observations and omegas, the bandit) and each gr
 hashed (sha256 of the raw bytes, in tree order). A refactoring that keeps the arithmetic keeps
 every hash.
 
-Floats are bit-exact only for the same program on the same compiler: the digests were recorded
-with the jax/jaxlib versions and XLA_FLAGS stored beside them (the test session's -O0, see
-conftest.py), on x86-64 CPU. Where the versions or flags differ, the hashes cannot be expected to
-match, and the test compares stored float summaries instead (per group: sum, sum of squares and
-max |x| over the leaves, rtol 1e-3): loose enough for another compiler's rounding over ~200
-gradient steps (measured ~1e-6 between -O0 and -O3), tight enough to catch a changed update,
-a changed key split or a dropped step.
+Floats are bit-exact only for the same program from the same compiler on the same processor:
+the digests were recorded with the package versions, XLA_FLAGS (the test session's -O0, see
+conftest.py), processor and core count stored beside them (``signature``). The same versions on
+another x86-64 machine give other last bits (measured: the toy TD3 run's parameter sums agree to
+~1e-8 relative, not bit for bit, between two 2-core machines with the same jax 0.10.2, flax,
+optax and mujoco: XLA:CPU's code and Eigen's thread partition follow the host), and a newer
+optax, flax or mujoco may round differently too. Where the signature differs, the test says
+which entries differ and compares stored float summaries instead (per group: sum, sum of squares
+and max |x| over the leaves, rtol 1e-3): loose enough for another compiler's or processor's
+rounding over ~200 gradient steps (measured ~1e-6 between -O0 and -O3), tight enough to catch a
+changed update, a changed key split or a dropped step.
 
 ``EXPECTJAX_WRITE_DIGESTS=1 python -m pytest tests/test_algo_digests.py`` rewrites the fixture;
 do that only for a deliberate change of the arithmetic, and say so in the commit.
@@ -29,7 +33,6 @@ import platform
 from pathlib import Path
 
 import jax
-import jaxlib
 import numpy as np
 import pytest
 
@@ -42,9 +45,43 @@ SEEDS, ALPHAS = [0, 1], [0.3, 0.3]
 HOPPER_ITERS = 4  # conftest.HOPPER1_DR: 2 warm-up and 2 learning iterations
 
 
+#: the packages whose code is in the compiled programs (the toy's, and hopper1's physics)
+SIGNATURE_PACKAGES = ("jax", "jaxlib", "flax", "optax", "chex", "numpy", "mujoco", "mujoco-mjx", "brax")
+
+
+def _cpu() -> dict:
+    """The processor as XLA:CPU sees it: model, instruction-set flags (hashed) and core count."""
+    model, flags = platform.processor(), ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name") and not model:
+                model = line.split(":", 1)[1].strip()
+            if line.startswith("flags"):
+                flags = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    flags_sha = hashlib.sha256(" ".join(sorted(flags.split())).encode()).hexdigest()[:16] if flags else ""
+    return {"cpu": model, "cpu_flags_sha256": flags_sha, "cpu_count": os.cpu_count()}
+
+
 def _env_signature() -> dict:
-    return {"jax": jax.__version__, "jaxlib": jaxlib.__version__, "xla_flags": os.environ.get("XLA_FLAGS", ""),
-            "machine": platform.machine(), "backend": jax.default_backend()}
+    from importlib import metadata
+
+    versions = {}
+    for p in SIGNATURE_PACKAGES:
+        try:
+            versions[p] = metadata.version(p)
+        except metadata.PackageNotFoundError:
+            versions[p] = None
+    return {**versions, "xla_flags": os.environ.get("XLA_FLAGS", ""), "machine": platform.machine(),
+            "backend": jax.default_backend(), **_cpu()}
+
+
+def signature_difference(recorded: dict, here: dict) -> list[str]:
+    """'key: recorded -> here' for every entry of the signature that differs."""
+    return [f"{k}: {recorded.get(k)!r} -> {here.get(k)!r}" for k in sorted(set(recorded) | set(here))
+            if recorded.get(k) != here.get(k)]
 
 
 def groups(st) -> dict:
@@ -106,13 +143,22 @@ def check(recorded, name: str, got: dict) -> None:
         return
     want = recorded["configs"][name]
     assert set(got) == set(want), f"{name}: state groups changed: {sorted(got)} vs {sorted(want)}"
-    exact = recorded["signature"] == _env_signature()
+    differ = signature_difference(recorded["signature"], _env_signature())
+    where = ("recorded with another setup (" + "; ".join(differ) + "): float summaries compared, rtol 1e-3"
+             if differ else "same versions, flags and processor as the recording: bit-exact")
     for g in want:
-        if exact:
-            assert got[g]["sha256"] == want[g]["sha256"], f"{name}: group {g!r} is not bit-identical to the recorded run"
-        else:  # another compiler: close summaries (module docstring)
+        if not differ:
+            assert got[g]["sha256"] == want[g]["sha256"], f"{name}: group {g!r} is not bit-identical ({where})"
+        else:  # another compiler, processor or library: close summaries (module docstring)
             for k in ("sum", "sumsq", "maxabs"):
-                np.testing.assert_allclose(got[g][k], want[g][k], rtol=1e-3, atol=1e-6, err_msg=f"{name}: {g}.{k}")
+                np.testing.assert_allclose(got[g][k], want[g][k], rtol=1e-3, atol=1e-6, err_msg=f"{name}: {g}.{k} ({where})")
+
+
+def test_signature_names_what_differs():
+    here = _env_signature()
+    assert {"jax", "optax", "mujoco", "mujoco-mjx", "xla_flags", "cpu_flags_sha256", "cpu_count"} <= set(here)
+    assert signature_difference(here, dict(here)) == []
+    assert signature_difference({**here, "optax": "0.0.1"}, here) == [f"optax: '0.0.1' -> {here['optax']!r}"]
 
 
 @pytest.fixture(scope="module")

@@ -475,7 +475,17 @@ def test_cross_engine_episodes_agree_per_step_and_in_return():
             rel = lambda x, r: np.max(np.abs(x - r) / np.maximum(1.0, np.abs(r)))  # noqa: E731
             assert max(rel(m_obs[:n + 1], g_obs[:n + 1]), rel(m_rew[:n], g_rew[:n])) <= TOL["free"]["hopper"]
             assert (len(m_rew), m_term) == (len(g_rew), g_term)
-            assert c_ret[e] == pytest.approx(g_rew.sum(), rel=1e-6)  # float32 policy: batch of E vs 1
+            # both C MuJoCo (float64); the float32 policy runs on a batch of E observations in
+            # mujoco_returns and on one here, and XLA:CPU's matmul of another shape may round
+            # the last bit of an action (~1e-7 relative) differently, which the capped episode's
+            # contacts amplify (within 1e-6 on one 2-core machine, 1.2e-6 on another, with the same
+            # packages): 1e-5, 100x
+            # below RETURN_RTOL; a wrong omega or start moves a return by far more (checked below)
+            assert c_ret[e] == pytest.approx(g_rew.sum(), rel=1e-5)
             measured[label, e] = (m_rew.sum(), g_rew.sum(), len(m_rew))
             assert m_rew.sum() == pytest.approx(g_rew.sum(), rel=RETURN_RTOL)
     print("\n(mjx return, c return, steps):", {k: tuple(round(float(x), 5) for x in v) for k, v in measured.items()})
+    labels = list(CROSS_OMEGAS)
+    for e in range(CROSS_EPISODES):  # the two omegas give returns that the tolerances above tell apart
+        a, b = measured[labels[0], e][1], measured[labels[1], e][1]
+        assert abs(a - b) > 10 * RETURN_RTOL * max(abs(a), abs(b)), (e, a, b)

@@ -267,6 +267,7 @@ def toy_pair():
     for algo, seeds, alphas in (("sac_single", [0, 1], [0.5, 0.5]), ("expectsac", [0, 1, 0], [0.5, 0.5, 0.3])):
         comp = Compiled(toy_config(algo=algo, sac_log_prob="exact"))
         st = comp.start(seeds, alphas)
+        out[algo + "@11"] = comp.chunk(st, 0, 11)  # warm-up + the first 100 gradient steps (same chunk program)
         st, m = comp.chunk(st, 0, 20)
         out[algo] = (comp, st, m)
     return out
@@ -274,21 +275,25 @@ def toy_pair():
 
 def test_expectsac_half_trains_like_sac_single(toy_pair):
     """Both minimise mean(0.5 u^2) (the constant factor between the losses is 1, see
-    expectjax/algos/sac.py), so 1,000 gradient steps give the same parameters up to float
-    rounding: measured max |difference| 4e-7 on weights of size up to 1.6; tolerance 1e-5. At alpha
-    0.3 the same seed goes elsewhere. Adam is invariant to a constant loss scale, so the
-    parameters alone would not see a wrong factor: the logged critic losses are compared too
-    (their ratio is the factor), and test_critic_loss_by_hand pins the factor itself (SB3's
-    0.5 * mse, expectile(0.5) equal to it) as test_step_follows_sb3_order pins the step's loss."""
-    _, single, m1 = toy_pair["sac_single"]
-    _, expect, m2 = toy_pair["expectsac"]
+    expectjax/algos/sac.py), so the first learning iteration (100 gradient steps on the same
+    warm-up data, the same keys) gives the same parameters up to float rounding; tolerance 1e-5
+    on weights of size up to ~1.6. Compared there, not after the fixture's 1,000 steps: from the
+    first update on, the two programs (equal but for rounding) collect with their own actors,
+    and the closed loop amplifies last-bit differences (after 1,000 steps: 4e-7 on one 2-core
+    machine, 1.4e-4 on another with the same packages). At alpha 0.3 the same seed goes
+    elsewhere. Adam is invariant to a constant loss scale, so the parameters alone would not see
+    a wrong factor: the logged critic losses of that iteration are compared too (their ratio is
+    the factor), and test_critic_loss_by_hand pins the factor itself (SB3's 0.5 * mse,
+    expectile(0.5) equal to it) as test_step_follows_sb3_order pins the step's loss."""
+    single, m1 = toy_pair["sac_single@11"]
+    expect, m2 = toy_pair["expectsac@11"]
     for i in range(2):
         for x, y in zip(_leaves(_take((single.learner.actor, single.learner.critic), i)),
                         _leaves(_take((expect.learner.actor, expect.learner.critic), i))):
             np.testing.assert_allclose(x, y, rtol=0, atol=1e-5)
     np.testing.assert_allclose(np.asarray(m1["critic_loss"]), np.asarray(m2["critic_loss"])[:2], rtol=1e-4)
-    far = max(np.abs(x - y).max() for x, y in zip(_leaves(_take(expect.learner.critic, 0)),
-                                                   _leaves(_take(expect.learner.critic, 2))))
+    far = max(np.abs(x - y).max() for x, y in zip(_leaves(_take(toy_pair["expectsac"][1].learner.critic, 0)),
+                                                   _leaves(_take(toy_pair["expectsac"][1].learner.critic, 2))))
     assert far > 1e-3, far
 
 
