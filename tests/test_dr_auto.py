@@ -93,6 +93,34 @@ def test_bandit_in_the_loop_is_its_rule(auto1):
         assert r["head_prob"][t + 1, 0] == pytest.approx(p[arm], rel=1e-5)
 
 
+def test_episodes_begun_in_the_warm_up_do_not_update_the_bandit():
+    """num_envs = 1: uniform random actions (the warm-up) for the first steps, the heads' own
+    after. The episode running when the warm-up ends took random actions, so its end leaves the
+    bandit as it was; the next episode, played by its head throughout, updates it."""
+    comp = Compiled(toy_config(algo="auto", num_envs=1))
+    ts = take(comp.start([3]), 0)
+    step = jax.jit(comp.trainer.collect_step)
+    keys = jax.random.split(jax.random.key(7), 400)
+    t = 0
+    while True:  # warm-up steps until an episode is under way (not just begun) at the switch
+        ts, _ = step(ts, (keys[t], jnp.bool_(True)))
+        t += 1
+        if t >= 25 and int(ts.ep_length[0]) >= 3:
+            break
+    assert bool(ts.slots.random[0])
+    n0 = int(ts.learner.bandit.n_episodes)
+    ended = []  # the bandit's episode count and last folded return at each episode end
+    while len(ended) < 2 and t < len(keys):
+        ts, (_, ret_sum, _) = step(ts, (keys[t], jnp.bool_(False)))
+        t += 1
+        if int(ts.ep_length[0]) == 0:
+            ended.append((int(ts.learner.bandit.n_episodes), float(ts.learner.bandit.prev_return), float(ret_sum)))
+            assert not bool(ts.slots.random[0])  # the next episode starts clean
+    assert len(ended) == 2, "the toy's episodes did not end"
+    assert ended[0][0] == n0  # the straddling episode: not folded in
+    assert ended[1][0] == n0 + 1 and ended[1][1] == pytest.approx(ended[1][2])  # the clean one is
+
+
 def test_auto_logs_arm_probabilities(toy_auto):
     st, m = toy_auto.chunk(toy_auto.start([0, 1]), 0, 15)
     p = np.asarray(m["arm_probs"])

@@ -56,6 +56,7 @@ class LearnerState:
 class Slots:
     head: jax.Array  # (num_envs,) int32: acting head of the running episode (bandit arm)
     head_prob: jax.Array  # (num_envs,) its probability when drawn
+    random: jax.Array  # (num_envs,) bool: the running episode took a warm-up (uniform random) action
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,7 +123,7 @@ def make(config, env) -> Learner:
 
     def init_slots(ls: LearnerState, key, n) -> Slots:
         heads, head_prob = draw_heads(ls.bandit, key, n)
-        return Slots(head=heads, head_prob=head_prob)
+        return Slots(head=heads, head_prob=head_prob, random=jnp.zeros((n,), bool))
 
     # ---------------------------------------------------------------- acting
     def explore(ls: LearnerState, slots: Slots, obs, key):
@@ -131,10 +132,14 @@ def make(config, env) -> Learner:
 
     def end_episodes(ls: LearnerState, slots: Slots, done, ep_return, ep_length, warmup, key):
         b = ls.bandit
-        if H > 1:  # the warm-up's random actions say nothing about the heads
-            b = bandit_lib.update_many(b, slots.head, slots.head_prob, ep_return, done & ~warmup, c.eta)
+        # the warm-up's random actions say nothing about the heads: an episode that took any of
+        # them (also one that began in the warm-up and ends after it) does not update the bandit
+        random = slots.random | warmup
+        if H > 1:
+            b = bandit_lib.update_many(b, slots.head, slots.head_prob, ep_return, done & ~random, c.eta)
         new_heads, new_p = draw_heads(b, key, done.shape[0])
-        slots = Slots(head=jnp.where(done, new_heads, slots.head), head_prob=jnp.where(done, new_p, slots.head_prob))
+        slots = Slots(head=jnp.where(done, new_heads, slots.head), head_prob=jnp.where(done, new_p, slots.head_prob),
+                      random=random & ~done)
         return ls.replace(bandit=b), slots
 
     sample_omega = reference_or_uniform_omega(uset, c.dr)
