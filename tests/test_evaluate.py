@@ -184,6 +184,44 @@ def test_vmapped_runs_equal_single_runs(toy):
     assert not np.allclose(both.returns[0], both.returns[1])  # two policies, two answers
 
 
+def test_evaluate_runs_scores_every_run_with_its_own_actor(tmp_path):
+    """evaluate_runs (the eval.json path) on two stacked hand-made policies a = tanh(k . obs + b):
+    each run's per-point means, worst, worst point, average and nominal are those of
+    evaluate_grid / evaluate_nominal with that run's policy alone. One pushes right (the light
+    mass falls off first: worst at 0.5), one steers back to 0 (the heavy mass is slowest: worst
+    at 3.0), so every per-run number tells the runs apart."""
+    env = PointMass()
+    act = lambda p, obs, head: jnp.tanh(obs @ p["k"] + p["b"])[None]  # noqa: E731
+    ev = evaluate.make_evaluator(env, act)
+    policies = [{"k": np.zeros(2, np.float32), "b": np.float32(1.0)},
+                {"k": np.array([-3.0, -3.0], np.float32), "b": np.float32(0.0)}]
+    stacked = jax.tree_util.tree_map(lambda *x: np.stack(x), *policies)
+    runs = [{"index": i, "seed": i, "alpha": 0.5, "name": f"run{i}"} for i in range(2)]
+    loaded = evaluate.LoadedRuns(config_lib.make(**TINY), env, None, runs, stacked, np.zeros(2, np.int32))
+    arrays = {}
+    res = evaluate.evaluate_runs(loaded, tmp_path, grid=3, episodes=2, seed=4, progress=False, write=False,
+                                 evaluator=ev, chunk=4, arrays=arrays)
+    key = jax.random.key(4)
+    worst_points = []
+    for i, r in enumerate(res["runs"]):
+        g = evaluate.evaluate_grid(ev, policies[i], 0, points_per_dim=3, episodes=2, key=key, chunk_size=4)
+        n = evaluate.evaluate_nominal(ev, policies[i], 0, episodes=2, key=key, chunk_size=4)
+        np.testing.assert_allclose(r["per_point_mean"], g.mean, rtol=1e-6, atol=1e-5, err_msg=f"run {i}")
+        np.testing.assert_allclose(r["per_point_std"], g.std, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(arrays["grid"][i], g.returns, rtol=1e-6, atol=1e-5)
+        np.testing.assert_allclose(arrays["nominal"][i], n.returns, rtol=1e-6, atol=1e-5)
+        assert r["worst"] == pytest.approx(float(g.worst), rel=1e-6, abs=1e-5)
+        assert r["average"] == pytest.approx(float(g.average), rel=1e-6, abs=1e-5)
+        assert r["worst_point"] == pytest.approx(np.asarray(g.worst_point).tolist())
+        assert r["nominal"]["mean"] == pytest.approx(float(n.mean), rel=1e-6, abs=1e-5)
+        assert r["nominal"]["std"] == pytest.approx(float(n.std), rel=1e-5, abs=1e-5)
+        assert np.ptp(g.mean) > 1e-2  # the grid's points differ
+        worst_points.append(r["worst_point"])
+    assert worst_points == [[0.5], [3.0]]
+    a, b = res["runs"]
+    assert abs(a["nominal"]["mean"] - b["nominal"]["mean"]) > 1e-2
+
+
 def test_omega_changes_the_physics(toy):
     env, trainer, ev, actors = toy
     key = jax.random.key(11)
