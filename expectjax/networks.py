@@ -31,7 +31,7 @@ from expectjax.config import INITS  # ("flax", "torch")
 
 COMPUTE_DTYPES = {"float32": None, "bfloat16": jnp.bfloat16}  # config key compute_dtype -> the layers' dtype
 
-__all__ = ["Actor", "Critic", "INITS", "COMPUTE_DTYPES", "dense_kwargs", "init_critics", "apply_critics", "q_per_head"]
+__all__ = ["Actor", "Critic", "Body", "INITS", "COMPUTE_DTYPES", "dense_kwargs", "init_critics", "apply_critics", "q_per_head"]
 
 
 
@@ -50,6 +50,8 @@ def dense_kwargs(init: str, fan_in: int) -> dict:
 
 
 class _Body(nn.Module):
+    """The hidden layers, ReLU after each: x (..., in) -> (..., hidden[-1])."""
+
     hidden: Sequence[int]
     weight_init: str = "flax"
     dtype: Any = None  # the matmuls' and activations' dtype (None: the parameters', float32)
@@ -59,6 +61,12 @@ class _Body(nn.Module):
         for width in self.hidden:
             x = nn.relu(nn.Dense(width, dtype=self.dtype, **dense_kwargs(self.weight_init, x.shape[-1]))(x))
         return x
+
+
+# The shared hidden layers under a public name, for networks built elsewhere (SAC's Gaussian
+# actor). The class keeps its name: flax names a submodule after its class (``_Body_0``), and the
+# parameter trees, their leaf order and the checkpoints hold that name.
+Body = _Body
 
 
 def _as_float32(x, dtype):

@@ -46,9 +46,40 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Callable
 
+import jax
 import jax.numpy as jnp
 
-__all__ = ["Learner", "reference_or_uniform_omega"]
+from expectjax import replay
+
+__all__ = ["Learner", "reference_or_uniform_omega", "all_finite", "delay_cycle"]
+
+
+def all_finite(tree) -> jax.Array:
+    """() bool: every element of every leaf of ``tree`` is finite (a ``params_finite``)."""
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]))
+
+
+def delay_cycle(ls, rb: replay.Replay, key, critic_step: Callable, actor_step: Callable, *, policy_delay: int,
+                batch_size: int, unroll=False):
+    """One delay cycle of the TD3 family and M2TD3: ``policy_delay`` critic steps, each on its
+    own batch, the last one followed by the actor step on that batch (and whatever target
+    updates ``actor_step`` makes: SB3's ``n_updates % policy_delay == 0``).
+
+    ``critic_step(ls, batch, key) -> (ls, (loss, q))``, ``actor_step(ls, batch) -> (ls, out)``;
+    ``unroll`` is the critic steps' ``lax.scan`` unroll. Returns ``(ls, (losses, out, qs))``,
+    ``losses`` and ``qs`` of shape ``(policy_delay,)``.
+    """
+    keys = jax.random.split(key, (policy_delay, 2))
+
+    def one(ls, k):
+        batch = replay.sample(rb, k[0], batch_size)
+        ls, (loss, q) = critic_step(ls, batch, k[1])
+        return ls, (batch, loss, q)
+
+    ls, (batches, closs, q) = jax.lax.scan(one, ls, keys, unroll=unroll)
+    last = jax.tree_util.tree_map(lambda x: x[-1], batches)
+    ls, out = actor_step(ls, last)
+    return ls, (closs, out, q)
 
 
 def reference_or_uniform_omega(uset, dr: bool) -> Callable:

@@ -56,7 +56,7 @@ import optax
 from flax import struct
 
 from expectjax import losses, networks, replay
-from expectjax.algos.base import Learner
+from expectjax.algos.base import Learner, all_finite, delay_cycle
 from expectjax.algos.collector import action_scaler
 
 __all__ = ["LearnerState", "Slots", "make", "omega_hat", "init_logits", "argmin_last", "distance_pairs",
@@ -348,16 +348,8 @@ def make(config, env) -> Learner:
         return ls, (a_loss, k_star, j)
 
     def update_group(ls, rb, key):
-        keys = jax.random.split(key, (c.policy_delay, 2))
-
-        def one(ls, k):
-            batch = replay.sample(rb, k[0], c.batch_size)
-            ls, (loss, q) = critic_step(ls, batch, k[1])
-            return ls, (batch, loss, q)
-
-        ls, (batches, closs, q) = jax.lax.scan(one, ls, keys)
-        last = jax.tree_util.tree_map(lambda x: x[-1], batches)
-        ls, (aloss, _, j) = actor_step(ls, last)
+        ls, (closs, (aloss, _, j), q) = delay_cycle(ls, rb, key, critic_step, actor_step, policy_delay=c.policy_delay,
+                                                    batch_size=c.batch_size)
         return ls, (jnp.mean(closs), aloss, jnp.mean(q), jnp.min(j))
 
     def update(ls, rb, key):
@@ -367,10 +359,6 @@ def make(config, env) -> Learner:
     def state_metrics(ls):
         return {"omega_hat": omega_hat(ls.logits, lo, hi), "omega_hat_p": ls.p, "restarts": ls.n_restarts.astype(jnp.float32),
                 "worst_count": ls.worst_count.astype(jnp.float32)}
-
-    def params_finite(ls):
-        leaves = jax.tree_util.tree_leaves((ls.actor, ls.critic, ls.logits))
-        return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
     def policy(ls):
         return ls.actor, jnp.zeros((), jnp.int32)
@@ -386,7 +374,8 @@ def make(config, env) -> Learner:
     return Learner(
         init=init, init_slots=init_slots, explore=explore, end_episodes=end_episodes, sample_omega=sample_omega,
         update=update, metric_names=("critic_loss", "actor_loss", "q", "worst_q"), state_metrics=state_metrics,
-        params_finite=params_finite, act=act, policy=policy, saved=saved, value=value, actor=actor,
+        params_finite=lambda ls: all_finite((ls.actor, ls.critic, ls.logits)), act=act, policy=policy, saved=saved,
+        value=value, actor=actor,
         store_omega=True, timeouts_terminal=c.m2td3_timeouts_terminal, fixed_reset=c.m2td3_fixed_reset,
         omega_needs_state=True,
         parts=Parts(critic=critic, lo=lo, hi=hi, targets=targets, critic_step=critic_step, actor_step=actor_step,

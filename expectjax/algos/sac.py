@@ -54,7 +54,7 @@ from flax import struct
 
 from expectjax import losses, networks, replay
 from expectjax.algos import SAC_LOG_PROB
-from expectjax.algos.base import Learner, reference_or_uniform_omega
+from expectjax.algos.base import Learner, all_finite, reference_or_uniform_omega
 
 __all__ = [
     "LOG_STD_MIN", "LOG_STD_MAX", "GaussianActor", "tanh_log_det_jacobian", "tanh_log_det_jacobian_sb3", "gaussian_log_prob",
@@ -75,7 +75,7 @@ class GaussianActor(nn.Module):
 
     @nn.compact
     def __call__(self, obs):
-        h = networks._Body(self.hidden, self.weight_init)(obs)
+        h = networks.Body(self.hidden, self.weight_init)(obs)
         head = networks.dense_kwargs(self.weight_init, h.shape[-1])
         mean = nn.Dense(self.act_dim, **head)(h)
         log_std = jnp.clip(nn.Dense(self.act_dim, **head)(h), LOG_STD_MIN, LOG_STD_MAX)
@@ -306,10 +306,6 @@ def critic_kind(algo: str) -> str:
     return "expectile" if algo == "expectsac" else "l2"
 
 
-def _all_finite(tree) -> jax.Array:
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]))
-
-
 def make(config, env) -> Learner:
     """``algo=sac | sac_single | expectsac`` on ``env`` as a :class:`~expectjax.algos.base.Learner`."""
     c = config
@@ -358,7 +354,7 @@ def make(config, env) -> Learner:
         update=update,
         metric_names=StepMetrics._fields,
         state_metrics=lambda ls: {},
-        params_finite=lambda ls: _all_finite((ls.actor, ls.critic, ls.log_temp)),
+        params_finite=lambda ls: all_finite((ls.actor, ls.critic, ls.log_temp)),
         act=lambda actor_params, obs, head: up.act(actor_params, obs),
         policy=lambda ls: (ls.actor, zero_head),
         value=value,

@@ -21,7 +21,7 @@ from jax.flatten_util import ravel_pytree
 
 from expectjax import bandit as bandit_lib
 from expectjax import losses, networks, replay
-from expectjax.algos.base import Learner, reference_or_uniform_omega
+from expectjax.algos.base import Learner, all_finite, delay_cycle, reference_or_uniform_omega
 
 __all__ = ["LearnerState", "Slots", "make", "n_critics", "critic_kind", "n_heads"]
 
@@ -199,18 +199,10 @@ def make(config, env) -> Learner:
         return ls, loss
 
     def _cycle(ls, rb: replay.Replay, key, critic_step, actor_step):
-        """One delay cycle: policy_delay critic steps, the last one followed by the actor step
-        and the target updates (SB3's ``n_updates % policy_delay == 0``)."""
-        keys = jax.random.split(key, (c.policy_delay, 2))
-
-        def one(ls, k):
-            batch = replay.sample(rb, k[0], c.batch_size)
-            ls, (loss, q) = critic_step(ls, batch, k[1])
-            return ls, (batch, loss, q)
-
-        ls, (batches, closs, q) = jax.lax.scan(one, ls, keys, unroll=c.update_unroll > 1)  # True: the whole cycle
-        last = jax.tree_util.tree_map(lambda x: x[-1], batches)
-        ls, aloss = actor_step(ls, last)
+        """One delay cycle (``base.delay_cycle``): policy_delay critic steps, the last one
+        followed by the actor step and the target updates."""
+        ls, (closs, aloss, q) = delay_cycle(ls, rb, key, critic_step, actor_step, policy_delay=c.policy_delay,
+                                            batch_size=c.batch_size, unroll=c.update_unroll > 1)  # True: the whole cycle
         return ls, (jnp.mean(closs), aloss, jnp.mean(q))
 
     def update_group(ls: LearnerState, rb: replay.Replay, key):
@@ -290,7 +282,7 @@ def make(config, env) -> Learner:
         update=update,
         metric_names=("critic_loss", "actor_loss", "q"),
         state_metrics=lambda ls: {"arm_probs": bandit_lib.probs(ls.bandit)},
-        params_finite=lambda ls: _all_finite((ls.actor, ls.critic)),
+        params_finite=lambda ls: all_finite((ls.actor, ls.critic)),
         act=act,
         policy=policy,
         saved=saved,
@@ -302,7 +294,3 @@ def make(config, env) -> Learner:
         parts=Parts(critic=critic, targets=targets, critic_step=critic_step, actor_step=actor_step,
                     update_group=update_group),
     )
-
-
-def _all_finite(tree) -> jax.Array:
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]))
