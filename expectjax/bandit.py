@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from expectjax.algos import BANDIT_RULES
+from expectjax.choices import BANDIT_RULES
 
 __all__ = ["RULES", "TOP_WINDOW", "TOP_DECAY", "Bandit", "init", "probs", "draw", "update", "update_many", "best_arm"]
 

@@ -14,11 +14,11 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, List, Optional
 
 from expectjax import algos as algos_lib
+from expectjax.choices import INITS  # initial layer weights (expectjax.networks)
 from expectjax.envs.registry import TOY_ENV  # noqa: F401  (expectjax.toy.PointMass, registered like any env)
 from expectjax.errors import ConfigError
 
 ALGOS = algos_lib.NAMES
-INITS = ("flax", "torch")  # initial layer weights (expectjax.networks)
 COMPUTE_DTYPES = ("float32", "bfloat16")  # the networks' compute dtype (expectjax.networks.COMPUTE_DTYPES)
 
 

@@ -27,7 +27,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from expectjax.config import INITS  # ("flax", "torch")
+from expectjax.choices import INITS  # ("flax", "torch")
 
 COMPUTE_DTYPES = {"float32": None, "bfloat16": jnp.bfloat16}  # config key compute_dtype -> the layers' dtype
 

@@ -13,6 +13,8 @@ import dataclasses
 import importlib
 from typing import Any, Callable, List, Mapping, Optional
 
+from expectjax.choices import BANDIT_RULES, SAC_LOG_PROB  # noqa: F401  (also expectjax.algos.BANDIT_RULES, ...)
+
 __all__ = ["Entry", "REGISTRY", "NAMES", "get", "field_classes", "make_learner", "TD3Keys"]
 
 
@@ -45,9 +47,6 @@ def changed_keys(keys: type, c) -> list[str]:
 
 
 # ------------------------------------------------------------------------------- TD3 family
-BANDIT_RULES = ("paper", "top")  # AutoExpectRL's bandit= (expectjax/bandit.py)
-
-
 @dataclasses.dataclass
 class TD3Keys:
     # --- AutoExpectRL --------------------------------------------------------------------
@@ -200,9 +199,6 @@ class SACKeys:
     ent_coef_init: float = 1.0  # initial entropy temperature (SB3's ent_coef='auto' starts at 1.0)
     target_entropy: Optional[float] = None  # the temperature's entropy target (None: -|A|, SB3's 'auto')
     sac_log_prob: str = "sb3"  # log pi's tanh correction: sb3 (log(1 - tanh(u)^2 + 1e-6), SB3's) | exact (2 (log 2 - u - softplus(-2u)))
-
-
-SAC_LOG_PROB = ("sb3", "exact")  # sac_log_prob= (config validation and expectjax.algos.sac read it)
 
 
 def _validate_sac(c) -> None:

@@ -53,8 +53,8 @@ import optax
 from flax import struct
 
 from expectjax import losses, networks, replay
-from expectjax.algos import SAC_LOG_PROB
 from expectjax.algos.base import Learner, all_finite, reference_or_uniform_omega
+from expectjax.choices import SAC_LOG_PROB
 
 __all__ = [
     "LOG_STD_MIN", "LOG_STD_MAX", "GaussianActor", "tanh_log_det_jacobian", "tanh_log_det_jacobian_sb3", "gaussian_log_prob",
@@ -93,7 +93,7 @@ SB3_EPSILON = 1e-6  # SB3's SquashedDiagGaussianDistribution(epsilon=1e-6)
 
 
 def _check_log_prob_form(form: str) -> None:
-    """``form`` is one of :data:`expectjax.algos.SAC_LOG_PROB` (the ``sac_log_prob=`` values)."""
+    """``form`` is one of :data:`expectjax.choices.SAC_LOG_PROB` (the ``sac_log_prob=`` values)."""
     if form not in SAC_LOG_PROB:
         raise ValueError(f"unknown log-probability form {form!r}; accepted: {', '.join(SAC_LOG_PROB)}")
 
