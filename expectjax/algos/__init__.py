@@ -4,13 +4,14 @@ keys, their validation and its presets.
 This module is import-light (no JAX): ``expectjax.config`` reads it to build the ``Config``
 dataclass and validate a command line. An algorithm is one module under ``expectjax/algos/``
 exposing ``make(config, env) -> Learner`` (see :mod:`expectjax.algos.base` for what a learner
-provides) plus one :class:`Entry` in :data:`REGISTRY`. docs/design.md walks through an example.
+provides) plus one :class:`Entry` in :data:`REGISTRY`, whose ``make`` imports that module
+inside the function (so the import happens when a learner is built, not when a config is
+parsed). docs/design.md walks through an example.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import importlib
 from typing import Any, Callable, List, Mapping, Optional
 
 from expectjax.choices import BANDIT_RULES, SAC_LOG_PROB  # noqa: F401  (also expectjax.algos.BANDIT_RULES, ...)
@@ -27,7 +28,7 @@ class Entry:
     """One registered algorithm (one or more ``algo=`` names served by one module)."""
 
     names: tuple[str, ...]  # the algo= values
-    module: str  # dotted module with make(config, env) -> Learner
+    make: Callable[[Any, Any], Any]  # (config, env) -> Learner: the algorithm module's make, imported when called
     summary: str  # one line for --help and docs
     keys: Optional[type] = None  # a dataclass of the config keys only this algorithm reads (with defaults)
     validate: Callable[[Any], None] = _no_check  # (Config) -> None; raises ConfigError naming the key
@@ -108,9 +109,15 @@ def _td3_smoke() -> dict:
                 actor_lr=1e-3, critic_lr=1e-3, init="flax")
 
 
+def _make_td3(config, env):
+    from expectjax.algos import td3
+
+    return td3.make(config, env)
+
+
 TD3_FAMILY = Entry(
     names=("td3", "td3_single", "expectrl", "auto"),
-    module="expectjax.algos.td3",
+    make=_make_td3,
     summary="td3 (twin critics) | td3_single (one critic, L2) | expectrl (one critic, expectile) | auto (AutoExpectRL)",
     keys=TD3Keys,
     validate=_validate_td3,
@@ -181,9 +188,15 @@ def _m2td3_preset() -> dict:
                 target_noise_clip=0.5, num_envs=1, train_freq=100, gradient_steps=100, init="torch")
 
 
+def _make_m2td3(config, env):
+    from expectjax.algos import m2td3
+
+    return m2td3.make(config, env)
+
+
 M2TD3 = Entry(
     names=("m2td3", "soft_m2td3"),
-    module="expectjax.algos.m2td3",
+    make=_make_m2td3,
     summary="m2td3 (max-min TD3 over the set, Tanabe et al. 2022) | soft_m2td3 (its p-weighted policy loss)",
     keys=M2TD3Keys,
     validate=_validate_m2td3,
@@ -227,9 +240,15 @@ def _sac_preset() -> dict:
                 tau=0.005, gamma=0.99, train_freq=1, gradient_steps=1, num_envs=1, hidden=[256, 256], init="torch")
 
 
+def _make_sac(config, env):
+    from expectjax.algos import sac
+
+    return sac.make(config, env)
+
+
 SAC_FAMILY = Entry(
     names=("sac", "sac_single", "expectsac"),
-    module="expectjax.algos.sac",
+    make=_make_sac,
     summary="sac (twin critics) | sac_single (one critic, L2) | expectsac (one critic, expectile)",
     keys=SACKeys,
     validate=_validate_sac,
@@ -256,4 +275,4 @@ def field_classes() -> tuple[type, ...]:
 
 def make_learner(config, env):
     """The learner of ``config.algo`` on ``env`` (imports the algorithm's module)."""
-    return importlib.import_module(get(config.algo).module).make(config, env)
+    return get(config.algo).make(config, env)
