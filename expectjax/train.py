@@ -33,10 +33,9 @@ from expectjax import algos as algos_lib
 from expectjax import replay
 from expectjax.algos.base import Learner
 from expectjax.algos.collector import make_collector, tree_where
-from expectjax.algos.td3 import critic_kind, n_critics, n_heads  # noqa: F401  (kept importable from here)
 from expectjax.config import Config
 
-__all__ = ["TrainState", "Trainer", "make_train", "n_critics", "critic_kind", "tree_where"]
+__all__ = ["TrainState", "Trainer", "make_train", "tree_where"]
 
 
 @struct.dataclass
