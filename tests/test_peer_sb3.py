@@ -1,6 +1,7 @@
 """experiments/peer_sb3.py without SB3 or torch: the settings' translation for the engine, the
 statistics, the actor layout shared by both sides, the report on synthetic result files.
-(The SB3 keyword check skips where stable-baselines3 is not installed; nothing here imports torch.)"""
+(SB3's keywords and defaults are written here, its classes, callback and torch layers faked: nothing
+here imports torch or SB3; the check against the installed signature skips where SB3 is absent.)"""
 
 import inspect
 import json
@@ -237,6 +238,14 @@ def test_cross_scores_saved_actors_on_c_mujoco_and_merges(tmp_path, capsys):
     assert [(r["trained_on"], r["seed"], r["scored_on"], len(r["returns"])) for r in cross["rows"]] == [
         ("sb3", 0, "mujoco", 2), ("sb3", 1, "mujoco", 2)]
     assert all(np.isfinite(r["mean"]) and r["mean"] > 0 for r in cross["rows"])  # healthy reward 1 per step
+    from expectjax import cross_engine  # each seed's own actor, the cross step's episodes, the engine's starts
+
+    for r in cross["rows"]:
+        w = dict(np.load(tmp_path / "runs" / "sb3" / "td3" / f"actor_seed{r['seed']}.npz"))
+        want = cross_engine.mujoco_returns(peer_sb3.mlp_actor_numpy(w), "hopper", 2, peer_sb3.CROSS_SEED)
+        np.testing.assert_allclose(r["returns"], want, rtol=1e-9)
+        assert r["mean"] == pytest.approx(np.mean(want))
+    assert cross["rows"][0]["returns"] != cross["rows"][1]["returns"] and cross["seed"] == peer_sb3.CROSS_SEED
     assert peer_sb3.main(args) == 0 and "0 cells scored, 2 in all" in capsys.readouterr().out
     assert peer_sb3.main(args[:-2] + ["episodes=3"]) == 2  # a different protocol is refused
     assert peer_sb3.main(["report", f"root={tmp_path / 'runs'}", f"results={tmp_path / 'res'}", "algos=td3"]) == 0
@@ -256,3 +265,385 @@ def test_engine_final_point_from_the_cross_step(tmp_path):
     s = json.loads((res / "summary.json").read_text())["methods"]["td3"]["expectjax"]
     assert s["steps"] == [25_000, 50_000, 75_000] and s["at_last_step"] == [3000.0, 3100.0]
     assert s["final_point_source"].startswith("cross.json")
+
+
+# --------------------------------------------------------------------------- SB3 without SB3
+# stable_baselines3 2.x's documented constructor parameters and their defaults (TD3 and SAC),
+# written here so the translation is checked where SB3 is not installed (always in the suite).
+_OFF_POLICY = dict(learning_rate=None, buffer_size=1_000_000, learning_starts=100, batch_size=256, tau=0.005,
+                   gamma=0.99, train_freq=1, gradient_steps=1, action_noise=None, replay_buffer_class=None,
+                   replay_buffer_kwargs=None, optimize_memory_usage=False, n_steps=1, stats_window_size=100,
+                   tensorboard_log=None, policy_kwargs=None, verbose=0, seed=None, device="auto",
+                   _init_setup_model=True)
+SB3_TD3 = {**_OFF_POLICY, "learning_rate": 1e-3, "policy_delay": 2, "target_policy_noise": 0.2, "target_noise_clip": 0.5}
+SB3_SAC = {**_OFF_POLICY, "learning_rate": 3e-4, "ent_coef": "auto", "target_update_interval": 1,
+           "target_entropy": "auto", "use_sde": False, "sde_sample_freq": -1, "use_sde_at_warmup": False}
+SB3_POLICY_KWARGS = {"net_arch", "n_critics", "activation_fn", "share_features_extractor"}  # TD3Policy / SACPolicy
+
+# table key -> (SB3 keyword, the value SB3 gets); "policy_kwargs.x" is a key of policy_kwargs
+_COMMON_SB3 = {"lr": ("learning_rate", float), "buffer_size": ("buffer_size", int),
+               "learning_starts": ("learning_starts", int), "batch_size": ("batch_size", int),
+               "tau": ("tau", float), "gamma": ("gamma", float), "train_freq": ("train_freq", lambda v: (v, "step")),
+               "gradient_steps": ("gradient_steps", int), "hidden": ("policy_kwargs.net_arch", list)}
+SB3_TRANSLATION = {
+    "td3": {**_COMMON_SB3, "policy_delay": ("policy_delay", int), "target_noise": ("target_policy_noise", float),
+            "target_noise_clip": ("target_noise_clip", float)},
+    "sac": {**_COMMON_SB3, "ent_coef_init": ("ent_coef", lambda v: "auto" if v == 1.0 else f"auto_{v}"),
+            "target_entropy": ("target_entropy", lambda v: v), "target_update_interval": ("target_update_interval", int)},
+}
+# the table's keys that reach SB3 elsewhere: train_sb3 (steps -> learn, expl_noise -> NormalActionNoise,
+# eval_every / eval_episodes -> its callback) or that only one value of is accepted (init, log_prob)
+SB3_ELSEWHERE = {"td3": {"steps", "expl_noise", "eval_every", "eval_episodes", "init"},
+                 "sac": {"steps", "eval_every", "eval_episodes", "init", "log_prob"}}
+_OTHER_VALUE = {"lr": 7e-4, "buffer_size": 12_345, "learning_starts": 321, "batch_size": 96, "tau": 0.02,
+                "gamma": 0.97, "train_freq": 17, "gradient_steps": 9, "hidden": [7, 5], "policy_delay": 3,
+                "target_noise": 0.3, "target_noise_clip": 0.4, "ent_coef_init": 0.3, "target_entropy": -1.5,
+                "target_update_interval": 2}
+
+
+def _get(kw, name):
+    return kw["policy_kwargs"][name.split(".")[1]] if name.startswith("policy_kwargs.") else kw[name]
+
+
+@pytest.mark.parametrize("family", ["td3", "sac"])
+def test_sb3_kwargs_translate_every_key_of_the_table(family):
+    """sb3_kwargs against SB3's documented names and defaults (no SB3 import): exactly the
+    translated keys, every key of the table accounted for, each key's value reaching its SB3
+    keyword (also where the table equals SB3's default: each key set to another value moves
+    that keyword, and only it), n_critics from the method."""
+    fam = peer_sb3.FAMILIES[family]
+    s = fam.settings
+    spec, sig = SB3_TRANSLATION[family], {"td3": SB3_TD3, "sac": SB3_SAC}[family]
+    assert set(s) == set(spec) | SB3_ELSEWHERE[family]
+    for algo in fam.algos:
+        kw = peer_sb3.sb3_kwargs(algo, s)
+        assert set(kw) <= set(sig) and set(kw["policy_kwargs"]) <= SB3_POLICY_KWARGS
+        want = {"replay_buffer_kwargs": {"handle_timeout_termination": True},
+                "policy_kwargs": {"n_critics": 1 if algo.endswith("_single") else 2}}
+        if family == "sac":
+            want["use_sde"] = False
+        for key, (name, f) in spec.items():
+            if name.startswith("policy_kwargs."):
+                want["policy_kwargs"][name.split(".")[1]] = f(s[key])
+            else:
+                want[name] = f(s[key])
+        assert kw == want
+        for key, (name, f) in spec.items():
+            other = peer_sb3.sb3_kwargs(algo, {**s, key: _OTHER_VALUE[key]})
+            assert _get(other, name) == f(_OTHER_VALUE[key]) != _get(kw, name), key
+            changed = {k for k in kw if other[k] != kw[k]}
+            assert changed == {name.split(".")[0]}, key
+    # what the table sets away from SB3's defaults (the budget's keys) is passed, not left to them
+    td3 = peer_sb3.sb3_kwargs(fam.algos[0], s)
+    assert td3["learning_starts"] != sig["learning_starts"] and td3["buffer_size"] != sig["buffer_size"]
+    assert td3["train_freq"] != sig["train_freq"] and td3["gradient_steps"] != sig["gradient_steps"]
+
+
+class _FakeTensor:
+    def __init__(self, a):
+        self.a = np.asarray(a, np.float32)
+
+    def detach(self):
+        return self
+
+    def cpu(self):
+        return self
+
+    def numpy(self):
+        return self.a
+
+
+class _Linear:
+    def __init__(self, rng, n_in, n_out):
+        self.weight = _FakeTensor(rng.normal(0, 0.5, (n_out, n_in)))  # torch's (out, in)
+        self.bias = _FakeTensor(rng.normal(0, 0.5, n_out))
+
+    def __call__(self, x):
+        return x @ self.weight.a.T + self.bias.a
+
+
+class _ReLU:
+    def __call__(self, x):
+        return np.maximum(x, 0.0)
+
+
+class _Tanh:
+    def __call__(self, x):
+        return np.tanh(x)
+
+
+def _fake_torch():
+    import types
+
+    torch = types.ModuleType("torch")
+    torch.nn = types.SimpleNamespace(Linear=_Linear)
+    torch.set_num_threads = lambda n: None
+    torch.__version__ = "fake"
+    return torch
+
+
+def _fake_actor(kind, rng, hidden=(8, 6), obs_dim=11, act_dim=3):
+    """SB3's actor modules: TD3's mu = Sequential(Linear, ReLU, ..., Linear, Tanh); SAC's
+    latent_pi = Sequential(Linear, ReLU, ...), then the Linear mean head mu and log_std; and its
+    deterministic action by hand."""
+    from types import SimpleNamespace
+
+    sizes = (obs_dim, *hidden)
+    body = []
+    for a, b in zip(sizes[:-1], sizes[1:]):
+        body += [_Linear(rng, a, b), _ReLU()]
+    if kind == "td3":
+        actor = SimpleNamespace(mu=body + [_Linear(rng, sizes[-1], act_dim), _Tanh()])
+        forward = lambda x: _seq(actor.mu, x)  # noqa: E731
+    else:
+        actor = SimpleNamespace(latent_pi=body, mu=_Linear(rng, sizes[-1], act_dim),
+                                log_std=_Linear(rng, sizes[-1], act_dim))
+        forward = lambda x: np.tanh(actor.mu(_seq(actor.latent_pi, x)))  # noqa: E731
+    return actor, forward
+
+
+def _seq(layers, x):
+    for layer in layers:
+        x = layer(x)
+    return x
+
+
+@pytest.mark.parametrize("kind", ["td3", "sac"])
+def test_sb3_actor_weights_give_the_sb3_actors_deterministic_action(kind, monkeypatch):
+    """sb3_actor_weights on SB3's module layout (a fake torch: Linear layers holding (out, in)
+    weights): the shared layout's MLP is the SB3 actor's deterministic action, the log-std head
+    left out."""
+    from types import SimpleNamespace
+
+    monkeypatch.setitem(sys.modules, "torch", _fake_torch())
+    rng = np.random.default_rng(1)
+    actor, forward = _fake_actor(kind, rng)
+    w = peer_sb3.sb3_actor_weights(SimpleNamespace(actor=actor))
+    assert sorted(w) == ["W0", "W1", "W2", "b0", "b1", "b2"]
+    assert [w[f"W{i}"].shape for i in range(3)] == [(11, 8), (8, 6), (6, 3)]
+    obs = rng.normal(0, 1, (5, 11)).astype(np.float32)
+    want = forward(obs)
+    np.testing.assert_allclose(peer_sb3.mlp_actor_numpy(w)(obs), want, rtol=1e-5, atol=1e-6)
+    assert np.ptp(want) > 0.1
+
+
+def test_gym_eval_seeds_each_episode_and_stops_at_termination_or_truncation(monkeypatch):
+    """gym_eval on a fake Gymnasium env: episode k resets with seed + k, the policy sees a batch
+    of one observation, an episode ends at its termination or its truncation (stepping past
+    either fails), rewards are summed."""
+    import gymnasium
+
+    made = []
+
+    class Env:
+        def __init__(self, name):
+            self.name, self.seeds, self.closed, self.done = name, [], False, True
+
+        def reset(self, seed=None):
+            self.seeds.append(seed)
+            self.t, self.done = 0, False
+            return np.full(11, float(seed)), {}
+
+        def step(self, a):
+            assert not self.done and np.shape(a) == (3,)
+            self.t += 1
+            term = self.seeds[-1] % 2 == 0 and self.t >= 3  # even seeds fall at step 3
+            trunc = self.t >= 5  # the time limit
+            self.done = term or trunc
+            return np.full(11, float(self.seeds[-1])), float(self.t), term, trunc and not term, {}
+
+        def close(self):
+            self.closed = True
+
+    def make(name, **kw):
+        made.append(Env(name))
+        return made[-1]
+
+    monkeypatch.setattr(gymnasium, "make", make)
+    shapes = []
+
+    def policy(obs):
+        shapes.append(np.shape(obs))
+        return np.zeros((len(obs), 3))
+
+    rets = peer_sb3.gym_eval(policy, 3, seed=10)
+    assert rets == [6.0, 15.0, 6.0]  # 1 + 2 + 3 (terminated), 1 + ... + 5 (truncated)
+    env, = made
+    assert env.name == peer_sb3.GYM_ENV and env.seeds == [10, 11, 12] and env.closed
+    assert set(shapes) == {(1, 11)} and len(shapes) == 3 + 5 + 3
+
+
+def _fake_sb3(monkeypatch, log):
+    """stable_baselines3's TD3 / SAC, BaseCallback and NormalActionNoise as far as train_sb3 uses
+    them; learn() runs SB3's off-policy loop: callback.on_rollout_start, train_freq env steps
+    (on_step after each, which sets num_timesteps), then an update phase once past
+    learning_starts, until total_timesteps."""
+    import types
+
+    class BaseCallback:
+        def __init__(self, verbose=0):
+            self.n_calls, self.num_timesteps, self.model = 0, 0, None
+
+        def init_callback(self, model):
+            self.model = model
+
+        def on_training_start(self, locals_, globals_):
+            self.num_timesteps = self.model.num_timesteps
+
+        def on_rollout_start(self):
+            self._on_rollout_start()
+
+        def _on_rollout_start(self):
+            pass
+
+        def on_step(self):
+            self.n_calls += 1
+            self.num_timesteps = self.model.num_timesteps
+            return self._on_step()
+
+    class NormalActionNoise:
+        def __init__(self, mean, sigma):
+            self.mean, self.sigma = np.asarray(mean), np.asarray(sigma)
+
+    class Algo:
+        def __init__(self, policy, env, **kw):
+            log["init"] = dict(cls=type(self).__name__, policy=policy, **kw)
+            self.num_timesteps, self.updates = 0, 0
+            self.actor, _ = _fake_actor(type(self).__name__.lower(), np.random.default_rng(kw["seed"]))
+
+        def learn(self, total_timesteps, callback=None):
+            log["total_timesteps"] = total_timesteps
+            kw = log["init"]
+            callback.init_callback(self)
+            callback.on_training_start({}, {})
+            while self.num_timesteps < total_timesteps:
+                callback.on_rollout_start()
+                for _ in range(kw["train_freq"][0]):
+                    self.num_timesteps += 1
+                    callback.on_step()
+                if self.num_timesteps > kw["learning_starts"]:
+                    self.updates += 1
+            return self
+
+        def predict(self, obs, deterministic=False):
+            log["predict"].append((self.num_timesteps, self.updates, deterministic))
+            return np.zeros((len(obs), 3), np.float32), None
+
+    sb3 = types.ModuleType("stable_baselines3")
+    sb3.__version__ = "fake"
+    sb3.TD3 = type("TD3", (Algo,), {})
+    sb3.SAC = type("SAC", (Algo,), {})
+    common = types.ModuleType("stable_baselines3.common")
+    callbacks = types.ModuleType("stable_baselines3.common.callbacks")
+    callbacks.BaseCallback = BaseCallback
+    noise = types.ModuleType("stable_baselines3.common.noise")
+    noise.NormalActionNoise = NormalActionNoise
+    sb3.common, common.callbacks, common.noise = common, callbacks, noise
+    for name, mod in (("stable_baselines3", sb3), ("stable_baselines3.common", common),
+                      ("stable_baselines3.common.callbacks", callbacks), ("stable_baselines3.common.noise", noise),
+                      ("torch", _fake_torch())):
+        monkeypatch.setitem(sys.modules, name, mod)
+
+
+@pytest.mark.parametrize("algo", ["td3_single", "sac"])
+def test_train_sb3_builds_learns_evaluates_and_saves(algo, tmp_path, monkeypatch):
+    """train_sb3 on a fake SB3 (no torch): the class of the family with sb3_kwargs, seed, CPU and
+    (TD3) NormalActionNoise(0, expl_noise); learn for the table's steps; a deterministic
+    evaluation of eval_episodes episodes (the run's fixed evaluation seed) at the first rollout
+    start at or past each multiple of eval_every, after the update phase of that step, and one at
+    the end; the SB3 actor's weights in actor_seed{seed}.npz and the curve in seed{seed}.json."""
+    log = {"predict": []}
+    _fake_sb3(monkeypatch, log)
+    evals = []
+
+    def fake_gym_eval(policy, episodes, seed):
+        policy(np.zeros((1, 11), np.float32))
+        evals.append((episodes, seed, log["predict"][-1]))
+        return [float(len(evals))] * episodes
+
+    monkeypatch.setattr(peer_sb3, "gym_eval", fake_gym_eval)
+    fam = peer_sb3.family_of(algo)
+    s = {**fam.settings, "steps": 1000, "learning_starts": 150, "train_freq": 100, "eval_every": 300,
+         "eval_episodes": 2}
+    rec = peer_sb3.train_sb3(algo, 3, s, tmp_path / algo)
+    init = log["init"]
+    assert init.pop("cls") == fam.sb3_class and init.pop("policy") == "MlpPolicy"
+    assert (init.pop("seed"), init.pop("device")) == (3, "cpu")
+    init.pop("verbose", None)
+    noise = init.pop("action_noise", None)
+    if fam.action_noise:
+        np.testing.assert_array_equal(noise.mean, np.zeros(3))
+        np.testing.assert_array_equal(noise.sigma, np.full(3, s["expl_noise"]))
+    else:
+        assert noise is None
+    assert init == peer_sb3.sb3_kwargs(algo, s) and log["total_timesteps"] == 1000
+    # after step 300's collection and its update phase (phases after 200, 300: past learning_starts)
+    assert [e[2] for e in evals] == [(300, 2, True), (600, 5, True), (900, 8, True), (1000, 9, True)]
+    assert {(e[0], e[1]) for e in evals} == {(2, 10_000 * 4)}
+    assert [e["step"] for e in rec["evals"]] == [300, 600, 900, 1000]
+    assert [e["mean"] for e in rec["evals"]] == [1.0, 2.0, 3.0, 4.0] and rec["steps"] == 1000
+    saved = json.loads((tmp_path / algo / "seed3.json").read_text())
+    assert saved["evals"] == rec["evals"] and saved["algo"] == algo and saved["seed"] == 3
+    w = dict(np.load(tmp_path / algo / "actor_seed3.npz"))
+    _, forward = _fake_actor(fam.name, np.random.default_rng(3))
+    obs = np.random.default_rng(0).normal(0, 1, (4, 11)).astype(np.float32)
+    np.testing.assert_allclose(peer_sb3.mlp_actor_numpy(w)(obs), forward(obs), rtol=1e-5, atol=1e-6)
+
+
+def test_mjx_scores_play_every_policy_at_the_reference(monkeypatch):
+    """mjx_scores on the toy (make_env replaced; it asks for the engine's env): each of two MLP
+    actors in the shared layout gets the returns mjx_returns gives it alone (same episodes, the
+    reference omega), and the two differ."""
+    from expectjax import cross_engine
+    from expectjax.envs import registry
+    from expectjax.toy import PointMass
+
+    asked = []
+    env = PointMass(episode_length=20)
+    monkeypatch.setattr(registry, "make_env", lambda c: asked.append(c.env) or env)
+    rng = np.random.default_rng(2)
+    weights = [{"W0": rng.normal(0, 1, (2, 4)).astype(np.float32), "b0": rng.normal(0, 1, 4).astype(np.float32),
+                "W1": rng.normal(0, 1, (4, 1)).astype(np.float32), "b1": np.float32([b])} for b in (-1.0, 1.0)]
+    got = peer_sb3.mjx_scores(weights, 3, 8)
+    assert got.shape == (2, 3) and asked == [peer_sb3.ENGINE_ENV]
+    for w, g in zip(weights, got):
+        np.testing.assert_allclose(g, cross_engine.mjx_returns(peer_sb3.mlp_actor_jax(w), env, 3, 8), rtol=1e-5)
+    assert not np.allclose(got[0], got[1])
+
+
+def test_cross_mjx_rows_are_each_policys_scores(tmp_path, monkeypatch):
+    """The cross step's MJX cells (mjx_scores replaced by a fake that reads the weights): SB3's
+    saved actors and the engine folder's final actors (params/*.msgpack, as flax_actor_weights
+    reads them) each get their own row with their own scores."""
+    import jax
+    from flax import serialization
+
+    from expectjax import networks
+    from expectjax.layout import RunFolder
+
+    _fake_results(tmp_path / "runs", {"td3": ([1000.0, 1200.0], [2000.0, 2400.0])})
+    rng = np.random.default_rng(0)
+    sb3_w = {}
+    for seed in (0, 1):
+        sb3_w[seed] = {"W0": rng.normal(0, 0.3, (11, 4)), "b0": rng.normal(0, 1, 4), "W1": rng.normal(0, 0.3, (4, 3)),
+                       "b1": rng.normal(0, 1, 3)}
+        np.savez(tmp_path / "runs" / "sb3" / "td3" / f"actor_seed{seed}.npz", **sb3_w[seed])
+    rf = RunFolder(tmp_path / "runs" / "expectjax" / "td3")
+    actor = networks.Actor((4,), 3, 1)
+    runs = [{"index": i, "seed": s, "alpha": None, "name": f"td3_s{s}"} for i, s in enumerate((5, 6))]
+    rf.runs.write_text(json.dumps(runs))
+    rf.params_dir.mkdir()
+    eng_w = {}
+    for r in runs:
+        p = actor.init(jax.random.key(r["seed"]), np.zeros(11, np.float32))
+        eng_w[r["seed"]] = peer_sb3.flax_actor_weights(jax.tree_util.tree_map(np.asarray, p))
+        rf.params(r["index"], r["name"]).write_bytes(serialization.msgpack_serialize({"actor": p, "critic": {}, "head": 0}))
+    score = lambda w, episodes: [float(w["W0"].sum() + w["b1"][0])] * episodes  # noqa: E731
+    monkeypatch.setattr(peer_sb3, "mjx_scores", lambda ws, episodes, seed: np.asarray([score(w, episodes) for w in ws]))
+    assert peer_sb3.main(["cross", f"root={tmp_path / 'runs'}", "algos=td3", "episodes=2", "sims=mjx"]) == 0
+    rows = json.loads((tmp_path / "runs" / "cross.json").read_text())["rows"]
+    assert sorted((r["trained_on"], r["seed"]) for r in rows) == [("expectjax", 5), ("expectjax", 6), ("sb3", 0), ("sb3", 1)]
+    for r in rows:
+        w = (sb3_w if r["trained_on"] == "sb3" else eng_w)[r["seed"]]
+        assert r["scored_on"] == "mjx" and r["returns"] == pytest.approx(score(w, 2)) and r["mean"] == pytest.approx(score(w, 1)[0])
+    assert len({r["mean"] for r in rows}) == 4
