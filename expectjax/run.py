@@ -280,18 +280,6 @@ class Every(Sink):
             self.fn(report.step)
 
 
-class StopAfterChunks(Sink):
-    """Tests only (EXPECTJAX_TEST_STOP_AFTER_CHUNKS): a stop request after this many chunks, as a SIGTERM."""
-
-    def __init__(self, n: int):
-        self.n, self.seen = n, 0
-
-    def __call__(self, report):
-        self.seen += 1
-        if self.seen >= self.n:
-            _StopFlag.requested = True
-
-
 class StopWithParent(Sink):
     """EXPECTJAX_STOP_WITH_PARENT=PID (set by experiments/reproduce.py): once this process is
     orphaned (its parent is no longer PID), stop at the chunk boundary as on SIGTERM."""
@@ -302,18 +290,6 @@ class StopWithParent(Sink):
     def __call__(self, report):
         if os.getppid() != self.pid:
             _StopFlag.requested = True
-
-
-class KillAfterChunks(Sink):
-    """Tests only (EXPECTJAX_TEST_KILL_AFTER_CHUNKS): SIGKILL after this many chunks, as a crash."""
-
-    def __init__(self, n: int):
-        self.n, self.seen = n, 0
-
-    def __call__(self, report):
-        self.seen += 1
-        if self.seen >= self.n:
-            os.kill(os.getpid(), 9)
 
 
 class Session:
@@ -436,12 +412,6 @@ class Session:
             out.append(Every(c.eval_every, self.evaluate_now))
         if c.ckpt_every:
             out.append(Every(c.ckpt_every, lambda step: self.save_checkpoint()))
-        kill_after = int(os.environ.get("EXPECTJAX_TEST_KILL_AFTER_CHUNKS", "0"))  # fault injection for tests
-        if kill_after:
-            out.append(KillAfterChunks(kill_after))
-        stop_after = int(os.environ.get("EXPECTJAX_TEST_STOP_AFTER_CHUNKS", "0"))  # a SIGTERM after N chunks, for tests
-        if stop_after:
-            out.append(StopAfterChunks(stop_after))
         parent = int(os.environ.get("EXPECTJAX_STOP_WITH_PARENT", "0"))  # a campaign's pid
         if parent:
             out.append(StopWithParent(parent))

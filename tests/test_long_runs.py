@@ -32,7 +32,7 @@ def uninterrupted(tmp_path_factory):
 
 def test_kill_and_resume_gives_the_same_parameters(tmp_path, uninterrupted):
     out = tmp_path / "killed"
-    r = cli(TINY + [f"out={out}"], {"EXPECTJAX_TEST_KILL_AFTER_CHUNKS": "3"})
+    r = cli(TINY + [f"out={out}"], kill_after=3)
     assert r.returncode == -9, (r.returncode, r.stderr[-2000:])  # SIGKILL, after the step-1500 checkpoint
     assert not (out / "params").exists()
     r = cli([f"resume={out}"])
@@ -56,7 +56,7 @@ def test_sigterm_stops_at_a_chunk_boundary_and_resumes_bit_exactly(tmp_path, uni
     checkpointed at that boundary (not at ckpt_every's 500-step grid only), exit 75, no params;
     resume= then ends with the uninterrupted run's parameters."""
     out = tmp_path / "stopped"
-    r = cli(TINY + ["ckpt_every=0", f"out={out}"], {"EXPECTJAX_TEST_STOP_AFTER_CHUNKS": "2"})
+    r = cli(TINY + ["ckpt_every=0", f"out={out}"], stop_after=2)
     assert r.returncode == run.STOPPED_EXIT, (r.returncode, r.stderr[-2000:])
     assert "stopped at step 1000 (SIGTERM)" in r.stderr and not (out / "params").exists()
     assert [p.name for p in (out / "checkpoints").iterdir() if p.name.isdigit()] == ["1000"]

@@ -536,7 +536,7 @@ def test_cli_trains_resumes_bit_exactly_and_evaluates(tmp_path):
     ev = json.loads((whole / "eval.json").read_text())
     assert all(r_["worst"] <= r_["average"] for r_ in ev["runs"]), ev["runs"]
     killed = tmp_path / "killed"
-    r = cli(TOY_CLI + [f"out={killed}", "tensorboard=false"], {"EXPECTJAX_TEST_KILL_AFTER_CHUNKS": "2"})
+    r = cli(TOY_CLI + [f"out={killed}", "tensorboard=false"], kill_after=2)
     assert r.returncode == -9, (r.returncode, r.stderr[-2000:])
     r = cli([f"resume={killed}"])
     assert r.returncode == 0, r.stderr[-2000:]

@@ -14,6 +14,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from cli_helpers import fault_command  # noqa: E402
 from experiments import reproduce  # noqa: E402
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -36,14 +37,21 @@ def test_campaign_interrupted_and_resumed(tmp_path, capfd, monkeypatch):
     assert not (out / "cells" / "pointmass" / "expectrl").exists()
     assert "| TD3 twin critic | done |" in first.out and "| ExpectRL | not started (max_cells) |" in first.out
     # 2. the expectrl cell stopped after its first chunk (the trainer's SIGTERM path): checkpointed
-    monkeypatch.setenv("EXPECTJAX_TEST_STOP_AFTER_CHUNKS", "1")
+    run_child = reproduce.run_child
+
+    def stop_after_one_chunk(cmd, deadline):  # the trainer through tests/fault_run.py
+        if cmd[1:3] == ["-m", "expectjax.run"]:
+            cmd = fault_command(cmd[3:], stop_after=1)
+        return run_child(cmd, deadline)
+
+    monkeypatch.setattr(reproduce, "run_child", stop_after_one_chunk)
     assert reproduce.run(argv(tmp_path)) == reproduce.STOPPED_EXIT
     err = capfd.readouterr().err
     assert "pointmass/td3: done (skipped)" in err and "stopped at a chunk boundary" in err
     assert not (out / "cells" / "pointmass" / "expectrl").exists()
     assert [p.name for p in (work / "pointmass" / "expectrl" / "checkpoints").iterdir() if p.name.isdigit()] == ["200"]
     # 3. resumed from that checkpoint and finished; the table holds both cells
-    monkeypatch.delenv("EXPECTJAX_TEST_STOP_AFTER_CHUNKS")
+    monkeypatch.setattr(reproduce, "run_child", run_child)
     assert reproduce.run(argv(tmp_path)) == 0
     cap = capfd.readouterr()
     assert "pointmass/td3: done (skipped)" in cap.err and "pointmass/expectrl: resuming" in cap.err

@@ -54,8 +54,8 @@ def _env(n_devices, extra=None):
     return cli_env(_extra(n_devices, extra))
 
 
-def _cli(args, n_devices, extra=None, timeout=600):
-    return cli(args, _extra(n_devices, extra), timeout)
+def _cli(args, n_devices, extra=None, timeout=600, **faults):
+    return cli(args, _extra(n_devices, extra), timeout, **faults)
 
 
 def _train(folder, args, n_devices):
@@ -244,7 +244,7 @@ def test_three_runs_on_four_devices(tmp_path, one_dev):
 
 def test_kill_and_resume_on_four_devices(tmp_path, four_dev):
     out = tmp_path / "killed"
-    r = _cli(SIX + [f"out={out}"], 4, {"EXPECTJAX_TEST_KILL_AFTER_CHUNKS": "2"})
+    r = _cli(SIX + [f"out={out}"], 4, kill_after=2)
     assert r.returncode == -9, (r.returncode, r.stderr[-2000:])
     assert not (out / "params").exists()
     r = _cli([f"resume={out}"], 4)
