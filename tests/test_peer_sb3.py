@@ -647,3 +647,45 @@ def test_cross_mjx_rows_are_each_policys_scores(tmp_path, monkeypatch):
         w = (sb3_w if r["trained_on"] == "sb3" else eng_w)[r["seed"]]
         assert r["scored_on"] == "mjx" and r["returns"] == pytest.approx(score(w, 2)) and r["mean"] == pytest.approx(score(w, 1)[0])
     assert len({r["mean"] for r in rows}) == 4
+
+
+# table key -> the engine Config fields it sets (the engine side of the translation)
+_COMMON_ENGINE = {"steps": ("steps",), "learning_starts": ("learning_starts",), "hidden": ("hidden",),
+                  "lr": ("actor_lr", "critic_lr"), "batch_size": ("batch_size",), "buffer_size": ("buffer_size",),
+                  "train_freq": ("train_freq",), "gradient_steps": ("gradient_steps",), "tau": ("tau",),
+                  "gamma": ("gamma",), "init": ("init",), "eval_every": ("eval_every", "chunk_steps"),
+                  "eval_episodes": ("eval_episodes",)}
+ENGINE_TRANSLATION = {
+    "td3": {**_COMMON_ENGINE, "policy_delay": ("policy_delay",), "expl_noise": ("expl_noise",),
+            "target_noise": ("target_noise",), "target_noise_clip": ("target_noise_clip",)},
+    "sac": {**_COMMON_ENGINE, "ent_coef_init": ("ent_coef_init",), "target_entropy": ("target_entropy",),
+            "log_prob": ("sac_log_prob",)},
+}
+_OTHER_ENGINE = {"steps": 60_000, "learning_starts": 321, "hidden": [7, 5], "lr": 7e-4, "batch_size": 96,
+                 "buffer_size": 12_345, "train_freq": 100, "gradient_steps": 60, "tau": 0.02, "gamma": 0.97,
+                 "init": "flax", "eval_every": 400, "eval_episodes": 3, "policy_delay": 5, "expl_noise": 0.3,
+                 "target_noise": 0.3, "target_noise_clip": 0.4, "ent_coef_init": 0.3, "target_entropy": -1.5,
+                 "log_prob": "exact"}
+
+
+@pytest.mark.parametrize("family", ["td3", "sac"])
+def test_engine_overrides_translate_every_key_of_the_table(family):
+    """engine_overrides: each key of the table set to another value moves its Config fields to
+    that value, and no other field (a key dropped from the translation fails even where the
+    table equals the engine's default); target_update_interval has one accepted value."""
+    import dataclasses
+
+    from expectjax import config as config_lib
+
+    fam = peer_sb3.FAMILIES[family]
+    s, spec = fam.settings, ENGINE_TRANSLATION[family]
+    assert set(s) == set(spec) | ({"target_update_interval"} if family == "sac" else set())
+    for algo in fam.algos:
+        base = dataclasses.asdict(config_lib.parse(peer_sb3.engine_overrides(algo, 2, "/tmp/x", s)))
+        for key, fields in spec.items():
+            c = dataclasses.asdict(config_lib.parse(peer_sb3.engine_overrides(algo, 2, "/tmp/x",
+                                                                              {**s, key: _OTHER_ENGINE[key]})))
+            for f in fields:
+                got = list(c[f]) if key == "hidden" else c[f]
+                assert got == _OTHER_ENGINE[key] != base[f], (key, f)
+            assert {k for k in c if c[k] != base[k]} == set(fields), key
