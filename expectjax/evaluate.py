@@ -294,7 +294,9 @@ def _value_evaluator(env, act_slots, act_fn, value_fn, T: int, gamma: float) -> 
 def critic_label(algo: str) -> str:
     """Which critic the diagnostic's Q is, by algo (eval.json's value_bias.critic)."""
     return {"td3": "Q1 (critic 0, the one the actor maximises); q_min: the minimum of the twin critics",
-            "auto": "the critic head of the evaluated (acting) head"}.get(algo, "the one critic")
+            "auto": "the critic head of the evaluated head: eval.json's `head` (under auto_eval=best_return the "
+                    "best-scoring one, which may differ from the bandit's `bandit_head`); evals.jsonl: the most "
+                    "probable arm's head"}.get(algo, "the one critic")
 
 
 def summarize_value(stats, gamma: float, episode_length: int, algo: str = "") -> dict:
