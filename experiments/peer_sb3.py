@@ -11,6 +11,37 @@ translations (:func:`engine_overrides`, :func:`sb3_kwargs`), and compares them:
 * ``family=sac``: SAC (twin critics) and SAC with one critic, ``SAC_SETTINGS``; results in
   experiments/results/peer_sb3_hopper_sac/.
 
+Each family's own table is ``table=budget`` (the default: what 2 shared CPU cores allow). The TD3
+family also has ``table=paper``, ``PAPER_SETTINGS``: the paper's hyperparameters (actor lr 3e-4,
+critic lr 3e-3, batch 100, [400, 300], buffer 3e5, train_freq = gradient_steps = 100, tau 0.005,
+policy delay 2, target noise 0.2 clipped at 0.5, exploration N(0, 0.1), PyTorch's init, 1M steps)
+with the warm-up cut from the paper's 70 000 steps (``PAPER_LEARNING_STARTS``) to 10 000 on both
+sides (``learning_starts=70000`` gives the paper's; the value used is in summary.json's
+settings, each SB3 seed file's and the engine's config.json); run root /work/peer_runs_paper,
+results in experiments/results/peer_sb3_hopper_paper/. Available, not yet run. SB3's TD3 has one
+learning_rate for both networks and resets both optimisers to it at every train(); the SB3 side
+of this table trains with :func:`td3_with_critic_rate`'s subclass, whose critic optimiser keeps
+``critic_lr``. Its commands (1M steps: a GPU for the engine side, many CPU hours for SB3's)::
+
+    python -m venv --system-site-packages /work/peer-venv
+    /work/peer-venv/bin/pip install torch==2.13.0 "stable-baselines3>=2.3,<3"
+    python experiments/peer_sb3.py settings table=paper      # both translations
+    /work/peer-venv/bin/python experiments/peer_sb3.py sb3 table=paper algos=td3 seeds=5
+    /work/peer-venv/bin/python experiments/peer_sb3.py sb3 table=paper algos=td3_single seeds=5
+    python experiments/peer_sb3.py engine table=paper algos=td3,td3_single seeds=5
+    python experiments/peer_sb3.py cross table=paper episodes=10
+    python experiments/peer_sb3.py report table=paper
+
+Value-bias diagnostic (Q against the discounted return that followed, on the same states:
+``expectjax.evaluate``'s ``value_bias``) of both sides' final policies: the engine side has it
+in eval.json (``eval=true``: its own critics on MJX). The SB3 side saves its critics next to
+its actors (``critic_seed<k>.npz``, :func:`sb3_critic_weights`; :func:`mlp_critics` computes
+them), so it can be computed afterwards. Not built yet: the cross step scoring it for both sides
+on the same states, which needs the engine critics in the same layout (from params/*.msgpack's
+``critic``, stacked over critics), a ``value_fn`` from :func:`mlp_critics` for
+``evaluate.make_evaluator`` (MJX; one program per method, the critic counts differ), its
+``summarize_value`` per policy in cross.json's MJX rows, and a table in report.
+
 Subcommands (``key=value`` arguments after the subcommand)::
 
     # SB3 side: Gymnasium Hopper-v4 (C MuJoCo), deterministic evaluation episodes every
@@ -85,6 +116,32 @@ SETTINGS: Dict[str, Any] = dict(  # the TD3 family (stable_baselines3.TD3)
     eval_episodes=10,  # deterministic episodes per evaluation
 )
 
+PAPER_LEARNING_STARTS = 70_000  # the paper's warm-up (the engine's Config default): PAPER_SETTINGS cuts it
+PAPER_RESULTS = REPO_ROOT / "experiments" / "results" / "peer_sb3_hopper_paper"
+PAPER_SETTINGS: Dict[str, Any] = dict(  # the TD3 family at the paper's hyperparameters (table=paper)
+    steps=1_000_000,
+    # the paper's 70 000 warm-up steps cut to 10 000 on both sides (rl-baselines3-zoo's MuJoCo
+    # warm-up); learning_starts=70000 on the command line gives the paper's, and summary.json's
+    # settings and each side's run record (SB3 seed files, the engine's config.json) the one used
+    learning_starts=10_000,
+    hidden=[400, 300],
+    lr=3e-4,  # Adam, the actor (SB3's learning_rate)
+    critic_lr=3e-3,  # Adam, the critics; the SB3 side keeps it with td3_with_critic_rate (SB3's TD3 has one rate)
+    batch_size=100,
+    buffer_size=300_000,
+    train_freq=100,
+    gradient_steps=100,  # update-to-data ratio 1
+    policy_delay=2,
+    tau=0.005,
+    gamma=0.99,
+    expl_noise=0.1,
+    target_noise=0.2,
+    target_noise_clip=0.5,
+    init="torch",
+    eval_every=50_000,
+    eval_episodes=10,
+)
+
 SAC_SETTINGS: Dict[str, Any] = dict(  # the SAC family (stable_baselines3.SAC): SB3's defaults but the budget's keys
     steps=150_000,
     learning_starts=10_000,  # rl-baselines3-zoo's MuJoCo warm-up (SB3's own default is 100)
@@ -147,6 +204,8 @@ def _td3_engine_keys(s: Dict[str, Any]) -> List[str]:
 
 
 def _sac_engine_keys(s: Dict[str, Any]) -> List[str]:
+    if "critic_lr" in s:
+        raise ValueError("SB3's SAC has one learning rate for actor, critics and temperature: no critic_lr")
     if s["target_update_interval"] != 1:
         raise ValueError("the engine's SAC moves its target critics after every gradient step: "
                          "target_update_interval must be 1")
@@ -157,16 +216,36 @@ def _sac_engine_keys(s: Dict[str, Any]) -> List[str]:
 
 
 def _td3_sb3_keys(s: Dict[str, Any]) -> Dict[str, Any]:
-    return dict(policy_delay=s["policy_delay"], target_policy_noise=s["target_noise"],
-                target_noise_clip=s["target_noise_clip"])
+    own = dict(policy_delay=s["policy_delay"], target_policy_noise=s["target_noise"],
+               target_noise_clip=s["target_noise_clip"])
+    if "critic_lr" in s:  # the critics' own rate: a keyword of td3_with_critic_rate's class, not of TD3
+        own["critic_learning_rate"] = float(s["critic_lr"])
+    return own
 
 
 def _sac_sb3_keys(s: Dict[str, Any]) -> Dict[str, Any]:
+    if "critic_lr" in s:
+        raise ValueError("SB3's SAC has one learning rate for actor, critics and temperature: no critic_lr")
     if s["log_prob"] != "sb3":
         raise ValueError("SB3's SAC has one log-probability form: the table must say log_prob=sb3")
     init = float(s["ent_coef_init"])
     return dict(ent_coef="auto" if init == 1.0 else f"auto_{init}", target_entropy=s["target_entropy"],
                 target_update_interval=s["target_update_interval"], use_sde=False)
+
+
+@dataclasses.dataclass(frozen=True)
+class Table:
+    """A further table of a family (``table=NAME``): its settings, where ``report`` writes, and
+    the default run root (a table's runs never share a root with another table's: ``sb3`` and
+    ``engine`` keep what a root already has)."""
+
+    settings: Dict[str, Any]
+    results: Path
+    root: str
+
+
+DEFAULT_TABLE = "budget"  # each family's own table (Family.settings, Family.results)
+DEFAULT_ROOT = "/work/peer_runs"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -184,10 +263,20 @@ class Family:
     engine_keys: Callable[[Dict[str, Any]], List[str]]  # table -> the family's expectjax.run overrides
     sb3_keys: Callable[[Dict[str, Any]], Dict[str, Any]]  # table -> the family's sb3_class(...) kwargs
     action_noise: bool  # SB3 explores with NormalActionNoise(0, expl_noise) (TD3); SAC samples its Gaussian
+    tables: Dict[str, Table] = dataclasses.field(default_factory=dict)  # table=NAME besides DEFAULT_TABLE
+
+    def table(self, name: str = DEFAULT_TABLE) -> Table:
+        if name == DEFAULT_TABLE:
+            return Table(self.settings, self.results, DEFAULT_ROOT)
+        if name not in self.tables:
+            raise ValueError(f"unknown table {name!r} for family={self.name}; accepted: "
+                             + ", ".join([DEFAULT_TABLE, *self.tables]))
+        return self.tables[name]
 
 
 FAMILIES: Dict[str, Family] = {
-    "td3": Family("td3", ALGOS, SETTINGS, RESIDUAL_DIFFERENCES, RESULTS, "TD3", _td3_engine_keys, _td3_sb3_keys, True),
+    "td3": Family("td3", ALGOS, SETTINGS, RESIDUAL_DIFFERENCES, RESULTS, "TD3", _td3_engine_keys, _td3_sb3_keys, True,
+                  tables={"paper": Table(PAPER_SETTINGS, PAPER_RESULTS, "/work/peer_runs_paper")}),
     "sac": Family("sac", SAC_ALGOS, SAC_SETTINGS, SAC_RESIDUAL_DIFFERENCES, SAC_RESULTS, "SAC", _sac_engine_keys,
                   _sac_sb3_keys, False),
 }
@@ -209,7 +298,7 @@ def _engine_common(algo: str, seeds: int, out: str, s: Dict[str, Any]) -> List[s
         f"env={ENGINE_ENV}", f"algo={algo}", f"seeds={seeds}", "seed=0", f"steps={s['steps']}",
         "num_envs=1", f"train_freq={s['train_freq']}", f"gradient_steps={s['gradient_steps']}",
         f"learning_starts={s['learning_starts']}", f"batch_size={s['batch_size']}", f"buffer_size={s['buffer_size']}",
-        f"hidden={','.join(str(h) for h in s['hidden'])}", f"actor_lr={s['lr']}", f"critic_lr={s['lr']}",
+        f"hidden={','.join(str(h) for h in s['hidden'])}", f"actor_lr={s['lr']}", f"critic_lr={s.get('critic_lr', s['lr'])}",
         f"tau={s['tau']}", f"gamma={s['gamma']}",
     ]
 
@@ -236,7 +325,9 @@ def engine_overrides(algo: str, seeds: int, out: str, s: Optional[Dict[str, Any]
 def sb3_kwargs(algo: str, s: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
     """``stable_baselines3.TD3(...)`` or ``SAC(...)`` keyword arguments of the table of ``algo``'s
     family (plain values: the caller adds env, seed, device and, for TD3,
-    ``action_noise=NormalActionNoise(0, expl_noise)``)."""
+    ``action_noise=NormalActionNoise(0, expl_noise)``). A TD3 table with ``critic_lr`` adds
+    ``critic_learning_rate``, a keyword of :func:`td3_with_critic_rate`'s class
+    (:func:`sb3_algorithm` picks it)."""
     fam = family_of(algo)
     s = fam.settings if s is None else s
     if s["init"] != "torch":
@@ -283,10 +374,11 @@ def bootstrap_diff(a, b, n: int = 10_000, seed: int = 0, level: float = 0.95) ->
 @dataclasses.dataclass
 class Args:
     family: str = "td3"  # td3 (td3, td3_single: SETTINGS) | sac (sac, sac_single: SAC_SETTINGS)
+    table: str = DEFAULT_TABLE  # budget (the family's table) | paper (td3 only: PAPER_SETTINGS)
     algos: List[str] = dataclasses.field(default_factory=list)  # empty: the family's methods
     seeds: int = 5
-    root: str = "/work/peer_runs"  # where runs, curves and SB3 actors are written (outside git)
-    results: Optional[str] = None  # None: the family's folder (RESULTS, SAC_RESULTS)
+    root: Optional[str] = None  # where runs, curves and SB3 actors are written (outside git); None: the table's
+    results: Optional[str] = None  # None: the table's folder (RESULTS, SAC_RESULTS, PAPER_RESULTS)
     episodes: int = 10  # cross step: episodes per final policy per engine
     steps: Optional[int] = None  # override the table's steps (smoke tests of the pipeline only)
     learning_starts: Optional[int] = None
@@ -311,8 +403,14 @@ def parse_args(argv: Sequence[str]) -> Args:
     bad = [x for x in a.algos if x not in fam.algos]
     if bad:
         raise ArgError(f"unknown algos {bad} for family={a.family}; accepted: {', '.join(fam.algos)}")
+    try:
+        table = fam.table(a.table)
+    except ValueError as e:
+        raise ArgError(str(e)) from None
     if a.results is None:
-        a.results = str(fam.results)
+        a.results = str(table.results)
+    if a.root is None:
+        a.root = table.root
     bad = [x for x in a.sides if x not in ENGINES]
     if bad:
         raise ArgError(f"unknown sides {bad}; accepted: {', '.join(ENGINES)}")
@@ -325,8 +423,8 @@ def parse_args(argv: Sequence[str]) -> Args:
 
 
 def settings_of(a: Args) -> Dict[str, Any]:
-    """The family's table with the budget keys the command line overrides."""
-    s = dict(FAMILIES[a.family].settings)
+    """The family's table (``table=``) with the budget keys the command line overrides."""
+    s = dict(FAMILIES[a.family].table(a.table).settings)
     for k in ("steps", "learning_starts", "eval_every"):
         if getattr(a, k) is not None:
             s[k] = getattr(a, k)
@@ -356,6 +454,43 @@ def sb3_actor_weights(model) -> Dict[str, np.ndarray]:
             out[f"b{i}"] = layer.bias.detach().cpu().numpy().astype(np.float32)
             i += 1
     return out
+
+
+def sb3_critic_weights(model) -> Dict[str, np.ndarray]:
+    """The SB3 critics as arrays, for the value-bias diagnostic: ``Q{j}_W{i}`` (in, out),
+    ``Q{j}_b{i}`` of critic j (``critic.q_networks[j]``: Linear, ReLU, ..., Linear to 1 output)
+    on the input concat[obs, action in [-1, 1]] (ContinuousCritic's ``th.cat([obs, actions])``)."""
+    import torch
+
+    out = {}
+    for j, q_net in enumerate(model.critic.q_networks):
+        i = 0
+        for layer in q_net:
+            if isinstance(layer, torch.nn.Linear):
+                out[f"Q{j}_W{i}"] = layer.weight.detach().cpu().numpy().T.astype(np.float32)
+                out[f"Q{j}_b{i}"] = layer.bias.detach().cpu().numpy().astype(np.float32)
+                i += 1
+    return out
+
+
+def mlp_critics(weights: Dict[str, np.ndarray], xp=np):
+    """The saved critics (:func:`sb3_critic_weights`' layout) as a function (obs [E, obs_dim],
+    act [E, act_dim]) -> Q [n_critics, E]."""
+    n_critics = len({k.split("_")[0] for k in weights})
+    w = {k: xp.asarray(v) for k, v in weights.items()}
+
+    def q(obs, act):
+        x = xp.concatenate([xp.asarray(obs, xp.float32), xp.asarray(act, xp.float32)], axis=-1)
+        outs = []
+        for j in range(n_critics):
+            n, h = len([k for k in w if k.startswith(f"Q{j}_W")]), x
+            for i in range(n):
+                h = h @ w[f"Q{j}_W{i}"] + w[f"Q{j}_b{i}"]
+                h = xp.maximum(h, 0.0) if i < n - 1 else h
+            outs.append(h[..., 0])
+        return xp.stack(outs)
+
+    return q
 
 
 def mlp_actor(weights: Dict[str, np.ndarray], xp=np):
@@ -404,11 +539,58 @@ def gym_eval(policy, episodes: int, seed: int) -> List[float]:
     return rets
 
 
+def td3_with_critic_rate(base):
+    """``base`` (``stable_baselines3.TD3``) with the critics' Adam at a rate of its own.
+
+    SB3's TD3 has one ``learning_rate``: ``TD3Policy`` builds the actor's and the critic's Adam
+    at ``lr_schedule(1)``, and every ``train()`` starts with ``self._update_learning_rate([
+    self.actor.optimizer, self.critic.optimizer])``, which sets every param group of both to
+    ``lr_schedule(progress)``. The class returned takes ``critic_learning_rate`` (a float; None:
+    SB3's behaviour) and, after SB3's own update, sets the critic optimiser's param groups to it:
+    at construction (``_setup_model``, so the rate holds before the first ``train()`` too) and at
+    every ``_update_learning_rate`` (logged as ``train/critic_learning_rate``). The actor keeps
+    ``learning_rate`` as SB3 sets it. Built when called (SB3 is imported by the caller only), so
+    this module imports without SB3; ``load`` works as SB3's (the rate is a saved attribute)."""
+
+    class TD3CriticRate(base):
+        def __init__(self, *args, critic_learning_rate: Optional[float] = None, **kwargs):
+            self.critic_learning_rate = critic_learning_rate  # before SB3's __init__: its _setup_model reads it
+            super().__init__(*args, **kwargs)
+
+        def _setup_model(self) -> None:
+            super()._setup_model()
+            self._set_critic_rate()
+
+        def _update_learning_rate(self, optimizers) -> None:
+            super()._update_learning_rate(optimizers)
+            if self._set_critic_rate():
+                self.logger.record("train/critic_learning_rate", float(self.critic_learning_rate))
+
+        def _set_critic_rate(self) -> bool:
+            if self.critic_learning_rate is None:
+                return False
+            for group in self.critic.optimizer.param_groups:
+                group["lr"] = float(self.critic_learning_rate)
+            return True
+
+    TD3CriticRate.__qualname__ = TD3CriticRate.__name__
+    return TD3CriticRate
+
+
+def sb3_algorithm(algo: str, kw: Dict[str, Any]):
+    """The SB3 class ``algo`` trains with on the keyword arguments ``kw`` (:func:`sb3_kwargs`):
+    the family's ``sb3_class``, made :func:`td3_with_critic_rate` where ``kw`` carries
+    ``critic_learning_rate``."""
+    import stable_baselines3
+
+    cls = getattr(stable_baselines3, family_of(algo).sb3_class)
+    return td3_with_critic_rate(cls) if "critic_learning_rate" in kw else cls
+
+
 def train_sb3(algo: str, seed: int, s: Dict[str, Any], folder: Path) -> Dict[str, Any]:
     """One SB3 TD3 or SAC run: curve (deterministic C MuJoCo evaluations after the update phase of
     each eval_every-th step), wall times, and the final actor's weights (actor.npz)."""
     import gymnasium as gym
-    import stable_baselines3
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.noise import NormalActionNoise
@@ -420,8 +602,8 @@ def train_sb3(algo: str, seed: int, s: Dict[str, Any], folder: Path) -> Dict[str
     extra = {}
     if fam.action_noise:
         extra["action_noise"] = NormalActionNoise(np.zeros(act_dim), s["expl_noise"] * np.ones(act_dim))
-    cls = getattr(stable_baselines3, fam.sb3_class)
-    model = cls("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **extra, **sb3_kwargs(algo, s))
+    kw = sb3_kwargs(algo, s)
+    model = sb3_algorithm(algo, kw)("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **extra, **kw)
     evals: List[Dict[str, Any]] = []
     eval_time = [0.0]
 
@@ -455,7 +637,9 @@ def train_sb3(algo: str, seed: int, s: Dict[str, Any], folder: Path) -> Dict[str
     w = sb3_actor_weights(model)
     folder.mkdir(parents=True, exist_ok=True)
     np.savez(folder / f"actor_seed{seed}.npz", **w)
-    rec = {"engine": "sb3", "algo": algo, "seed": seed, "steps": int(model.num_timesteps), "evals": evals,
+    if hasattr(model, "critic"):  # the critics too (ContinuousCritic), for the value-bias diagnostic
+        np.savez(folder / f"critic_seed{seed}.npz", **sb3_critic_weights(model))
+    rec = {"engine": "sb3", "algo": algo, "seed": seed, "steps": int(model.num_timesteps), "settings": s, "evals": evals,
            "wall_s": round(wall, 2), "eval_wall_s": round(eval_time[0], 2),
            "train_steps_per_s": round(model.num_timesteps / max(wall - eval_time[0], 1e-9), 1),
            "versions": {"stable_baselines3": __import__("stable_baselines3").__version__, "torch": torch.__version__,
@@ -736,7 +920,7 @@ def cmd_report(a: Args) -> int:
     root, res = Path(a.root), Path(a.results)
     res.mkdir(parents=True, exist_ok=True)
     cpu = cpu_seconds(root / "cpu.log")
-    summary: Dict[str, Any] = {"family": a.family, "settings": settings_of(a),
+    summary: Dict[str, Any] = {"family": a.family, "table": a.table, "settings": settings_of(a),
                                "residual_differences": list(FAMILIES[a.family].residual_differences),
                                "methods": {}, "cpu_s": cpu}
     csv = ["method,engine,seed,step,return"]
@@ -911,12 +1095,16 @@ def cross_table(cross: Dict[str, Any], summary: Dict[str, Any]) -> List[str]:
 
 
 def cmd_settings(a: Args) -> int:
-    print(json.dumps(settings_of(a), indent=1))
+    s = settings_of(a)
+    print(json.dumps(s, indent=1))
     for algo in a.algos:
-        print(f"\n{algo} engine: python -m expectjax.run " + " ".join(engine_overrides(algo, a.seeds, "OUT", settings_of(a))))
-        noise = f"action_noise=NormalActionNoise(0, {settings_of(a)['expl_noise']}), " if FAMILIES[a.family].action_noise else ""
-        print(f"{algo} sb3: {FAMILIES[a.family].sb3_class}('MlpPolicy', env, {noise}"
-              + ", ".join(f"{k}={v!r}" for k, v in sb3_kwargs(algo, settings_of(a)).items()) + ")")
+        print(f"\n{algo} engine: python -m expectjax.run " + " ".join(engine_overrides(algo, a.seeds, "OUT", s)))
+        noise = f"action_noise=NormalActionNoise(0, {s['expl_noise']}), " if FAMILIES[a.family].action_noise else ""
+        kw = sb3_kwargs(algo, s)
+        cls = FAMILIES[a.family].sb3_class
+        if "critic_learning_rate" in kw:
+            cls = f"td3_with_critic_rate({cls})"
+        print(f"{algo} sb3: {cls}('MlpPolicy', env, {noise}" + ", ".join(f"{k}={v!r}" for k, v in kw.items()) + ")")
     return 0
 
 

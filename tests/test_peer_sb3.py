@@ -3,6 +3,7 @@ statistics, the actor layout shared by both sides, the report on synthetic resul
 (SB3's keywords and defaults are written here, its classes, callback and torch layers faked: nothing
 here imports torch or SB3; the check against the installed signature skips where SB3 is absent.)"""
 
+import dataclasses
 import inspect
 import json
 import subprocess
@@ -46,6 +47,8 @@ def test_the_table_reaches_the_engine_config_unchanged():
             "peer_sb3.parse_args([])); peer_sb3.sb3_kwargs('td3', s); peer_sb3.engine_overrides('td3', 1, '/tmp/x', s); "
             "s = peer_sb3.settings_of(peer_sb3.parse_args(['family=sac'])); peer_sb3.sb3_kwargs('sac', s); "
             "peer_sb3.engine_overrides('sac_single', 1, '/tmp/x', s); "
+            "s = peer_sb3.settings_of(peer_sb3.parse_args(['table=paper'])); peer_sb3.sb3_kwargs('td3_single', s); "
+            "peer_sb3.engine_overrides('td3_single', 1, '/tmp/x', s); "
             "assert not {'torch', 'stable_baselines3'} & set(sys.modules)" % str(REPO))
     subprocess.run([sys.executable, "-c", code], check=True)
 
@@ -91,6 +94,41 @@ def test_sb3_kwargs_are_td3_and_sac_arguments():
     sb3 = pytest.importorskip("stable_baselines3")
     assert set(peer_sb3.sb3_kwargs("td3")) <= set(inspect.signature(sb3.TD3.__init__).parameters)
     assert set(peer_sb3.sb3_kwargs("sac")) <= set(inspect.signature(sb3.SAC.__init__).parameters)
+    kw = peer_sb3.sb3_kwargs("td3_single", peer_sb3.PAPER_SETTINGS)
+    assert set(kw) - {"critic_learning_rate"} <= set(inspect.signature(sb3.TD3.__init__).parameters)
+
+
+def test_paper_table_is_the_papers_with_the_warm_up_cut():
+    """table=paper: the paper's hyperparameters for td3 and td3_single, the engine's Config at
+    its paper preset but for the warm-up (70 000 cut to 10 000, on both sides; the command line's
+    learning_starts= gives it back), its own results folder and run root; SAC has no such table."""
+    from expectjax import config as config_lib
+
+    s = peer_sb3.PAPER_SETTINGS
+    assert (s["lr"], s["critic_lr"], s["batch_size"], s["hidden"], s["buffer_size"]) == (3e-4, 3e-3, 100, [400, 300], 300_000)
+    assert (s["train_freq"], s["gradient_steps"], s["tau"], s["policy_delay"]) == (100, 100, 0.005, 2)
+    assert (s["target_noise"], s["target_noise_clip"], s["expl_noise"], s["init"]) == (0.2, 0.5, 0.1, "torch")
+    assert s["learning_starts"] == 10_000 and peer_sb3.PAPER_LEARNING_STARTS == config_lib.Config.learning_starts
+    a = peer_sb3.parse_args(["table=paper"])
+    assert a.algos == ["td3", "td3_single"] and peer_sb3.settings_of(a) == s
+    assert a.results == str(peer_sb3.PAPER_RESULTS) and a.root != peer_sb3.parse_args([]).root
+    paper = dataclasses.asdict(config_lib.parse(["algo=td3", "preset=paper"]))
+    for algo in peer_sb3.ALGOS:
+        c = dataclasses.asdict(config_lib.parse(peer_sb3.engine_overrides(algo, 5, "/tmp/x", s)))
+        assert (c["actor_lr"], c["critic_lr"]) == (3e-4, 3e-3)
+        differ = {k for k in ("actor_lr", "critic_lr", "batch_size", "buffer_size", "train_freq", "gradient_steps",
+                              "hidden", "tau", "gamma", "policy_delay", "target_noise", "target_noise_clip",
+                              "expl_noise", "init", "learning_starts") if c[k] != paper[k]}
+        assert differ == {"learning_starts"}, differ
+        kw = peer_sb3.sb3_kwargs(algo, s)
+        assert (kw["learning_rate"], kw["critic_learning_rate"], kw["learning_starts"]) == (3e-4, 3e-3, 10_000)
+        assert kw["policy_kwargs"] == {"net_arch": [400, 300], "n_critics": 1 if algo == "td3_single" else 2}
+    assert peer_sb3.settings_of(peer_sb3.parse_args(["table=paper", "learning_starts=70000"]))["learning_starts"] == 70_000
+    assert "critic_learning_rate" not in peer_sb3.sb3_kwargs("td3")  # the budget table: plain TD3, one rate
+    with pytest.raises(ValueError, match="one learning rate"):
+        peer_sb3.sb3_kwargs("sac", {**peer_sb3.SAC_SETTINGS, "critic_lr": 3e-3})
+    with pytest.raises(ValueError, match="one learning rate"):
+        peer_sb3.engine_overrides("sac", 1, "/tmp/x", {**peer_sb3.SAC_SETTINGS, "critic_lr": 3e-3})
 
 
 def test_statistics():
@@ -279,6 +317,7 @@ SB3_TD3 = {**_OFF_POLICY, "learning_rate": 1e-3, "policy_delay": 2, "target_poli
 SB3_SAC = {**_OFF_POLICY, "learning_rate": 3e-4, "ent_coef": "auto", "target_update_interval": 1,
            "target_entropy": "auto", "use_sde": False, "sde_sample_freq": -1, "use_sde_at_warmup": False}
 SB3_POLICY_KWARGS = {"net_arch", "n_critics", "activation_fn", "share_features_extractor"}  # TD3Policy / SACPolicy
+SB3_TD3_CRITIC_RATE = {**SB3_TD3, "critic_learning_rate": None}  # peer_sb3.td3_with_critic_rate's class
 
 # table key -> (SB3 keyword, the value SB3 gets); "policy_kwargs.x" is a key of policy_kwargs
 _COMMON_SB3 = {"lr": ("learning_rate", float), "buffer_size": ("buffer_size", int),
@@ -291,30 +330,41 @@ SB3_TRANSLATION = {
     "sac": {**_COMMON_SB3, "ent_coef_init": ("ent_coef", lambda v: "auto" if v == 1.0 else f"auto_{v}"),
             "target_entropy": ("target_entropy", lambda v: v), "target_update_interval": ("target_update_interval", int)},
 }
+# the paper table: lr is the actor's (SB3's learning_rate), critic_lr the critics' (the subclass's keyword)
+SB3_TRANSLATION["td3_paper"] = {**SB3_TRANSLATION["td3"], "critic_lr": ("critic_learning_rate", float)}
+SB3_SIGNATURE = {"td3": SB3_TD3, "sac": SB3_SAC, "td3_paper": SB3_TD3_CRITIC_RATE}
+TABLES = [("td3", "budget"), ("td3", "paper"), ("sac", "budget")]  # (family, table): every table of the script
 # the table's keys that reach SB3 elsewhere: train_sb3 (steps -> learn, expl_noise -> NormalActionNoise,
 # eval_every / eval_episodes -> its callback) or that only one value of is accepted (init, log_prob)
 SB3_ELSEWHERE = {"td3": {"steps", "expl_noise", "eval_every", "eval_episodes", "init"},
                  "sac": {"steps", "eval_every", "eval_episodes", "init", "log_prob"}}
+SB3_ELSEWHERE["td3_paper"] = SB3_ELSEWHERE["td3"]
 _OTHER_VALUE = {"lr": 7e-4, "buffer_size": 12_345, "learning_starts": 321, "batch_size": 96, "tau": 0.02,
                 "gamma": 0.97, "train_freq": 17, "gradient_steps": 9, "hidden": [7, 5], "policy_delay": 3,
                 "target_noise": 0.3, "target_noise_clip": 0.4, "ent_coef_init": 0.3, "target_entropy": -1.5,
-                "target_update_interval": 2}
+                "target_update_interval": 2, "critic_lr": 2e-3}
+
+
+def _spec_name(family, table):
+    return family if table == "budget" else f"{family}_{table}"
 
 
 def _get(kw, name):
     return kw["policy_kwargs"][name.split(".")[1]] if name.startswith("policy_kwargs.") else kw[name]
 
 
-@pytest.mark.parametrize("family", ["td3", "sac"])
-def test_sb3_kwargs_translate_every_key_of_the_table(family):
+@pytest.mark.parametrize("family,table", TABLES)
+def test_sb3_kwargs_translate_every_key_of_the_table(family, table):
     """sb3_kwargs against SB3's documented names and defaults (no SB3 import): exactly the
     translated keys, every key of the table accounted for, each key's value reaching its SB3
     keyword (also where the table equals SB3's default: each key set to another value moves
-    that keyword, and only it), n_critics from the method."""
+    that keyword, and only it), n_critics from the method. The paper table's critic_lr is the
+    keyword of td3_with_critic_rate's class, which sb3_algorithm picks for it alone."""
     fam = peer_sb3.FAMILIES[family]
-    s = fam.settings
-    spec, sig = SB3_TRANSLATION[family], {"td3": SB3_TD3, "sac": SB3_SAC}[family]
-    assert set(s) == set(spec) | SB3_ELSEWHERE[family]
+    s = fam.table(table).settings
+    name = _spec_name(family, table)
+    spec, sig = SB3_TRANSLATION[name], SB3_SIGNATURE[name]
+    assert set(s) == set(spec) | SB3_ELSEWHERE[name]
     for algo in fam.algos:
         kw = peer_sb3.sb3_kwargs(algo, s)
         assert set(kw) <= set(sig) and set(kw["policy_kwargs"]) <= SB3_POLICY_KWARGS
@@ -333,6 +383,7 @@ def test_sb3_kwargs_translate_every_key_of_the_table(family):
             assert _get(other, name) == f(_OTHER_VALUE[key]) != _get(kw, name), key
             changed = {k for k in kw if other[k] != kw[k]}
             assert changed == {name.split(".")[0]}, key
+        assert ("critic_learning_rate" in kw) == (table == "paper")
     # what the table sets away from SB3's defaults (the budget's keys) is passed, not left to them
     td3 = peer_sb3.sb3_kwargs(fam.algos[0], s)
     assert td3["learning_starts"] != sig["learning_starts"] and td3["buffer_size"] != sig["buffer_size"]
@@ -473,6 +524,17 @@ def test_gym_eval_seeds_each_episode_and_stops_at_termination_or_truncation(monk
     assert set(shapes) == {(1, 11)} and len(shapes) == 3 + 5 + 3
 
 
+class _FakeAdam:
+    """torch.optim.Adam as far as SB3's learning-rate code touches it: param_groups (one group,
+    its "lr"); step() logs (name, the rate it stepped at)."""
+
+    def __init__(self, name, lr, log):
+        self.name, self.log, self.param_groups = name, log, [{"lr": lr, "params": []}]
+
+    def step(self):
+        self.log.setdefault("steps", []).append((self.name, self.param_groups[0]["lr"]))
+
+
 def _fake_sb3(monkeypatch, log):
     """stable_baselines3's TD3 / SAC, BaseCallback and NormalActionNoise as far as train_sb3 uses
     them; learn() runs SB3's off-policy loop: callback.on_rollout_start, train_freq env steps
@@ -505,11 +567,45 @@ def _fake_sb3(monkeypatch, log):
         def __init__(self, mean, sigma):
             self.mean, self.sigma = np.asarray(mean), np.asarray(sigma)
 
+    class Logger:
+        def record(self, key, value, exclude=None):
+            log.setdefault("logged", []).append((key, value))
+
     class Algo:
-        def __init__(self, policy, env, **kw):
-            log["init"] = dict(cls=type(self).__name__, policy=policy, **kw)
-            self.num_timesteps, self.updates = 0, 0
-            self.actor, _ = _fake_actor(type(self).__name__.lower(), np.random.default_rng(kw["seed"]))
+        # as SB3's: one learning_rate, both networks' Adam built at lr_schedule(1) in _setup_model
+        # (TD3Policy / SACPolicy), both reset to lr_schedule(progress) at the start of every train()
+        def __init__(self, policy, env, learning_rate=1e-3, _init_setup_model=True, **kw):
+            log["init"] = dict(cls=type(self).__name__, policy=policy, learning_rate=learning_rate, **kw)
+            log["model"] = self
+            self.learning_rate, self.num_timesteps, self.updates, self._n_updates = learning_rate, 0, 0, 0
+            self.lr_schedule = learning_rate if callable(learning_rate) else (lambda _: float(learning_rate))
+            self._current_progress_remaining, self.logger, self.seed = 1.0, Logger(), kw["seed"]
+            if _init_setup_model:
+                self._setup_model()
+
+        def _setup_model(self):
+            actor, _ = _fake_actor(self.kind, np.random.default_rng(self.seed))
+            actor.optimizer = _FakeAdam("actor", self.lr_schedule(1), log)
+            crng = np.random.default_rng(self.seed + 100)  # ContinuousCritic: q_networks on concat[obs, act]
+            q_networks = [[_Linear(crng, 14, 8), _ReLU(), _Linear(crng, 8, 6), _ReLU(), _Linear(crng, 6, 1)]
+                          for _ in range(log["init"].get("policy_kwargs", {}).get("n_critics", 2))]
+            critic = types.SimpleNamespace(optimizer=_FakeAdam("critic", self.lr_schedule(1), log), q_networks=q_networks)
+            self.policy = types.SimpleNamespace(actor=actor, critic=critic)
+            self.actor, self.critic = self.policy.actor, self.policy.critic  # _create_aliases
+
+        def _update_learning_rate(self, optimizers):  # BaseAlgorithm._update_learning_rate
+            self.logger.record("train/learning_rate", self.lr_schedule(self._current_progress_remaining))
+            for optimizer in optimizers if isinstance(optimizers, list) else [optimizers]:
+                for group in optimizer.param_groups:  # common.utils.update_learning_rate
+                    group["lr"] = self.lr_schedule(self._current_progress_remaining)
+
+        def train(self, gradient_steps, batch_size=100):  # TD3.train / SAC.train: the rates, then the steps
+            self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+            for _ in range(gradient_steps):
+                self._n_updates += 1
+                self.critic.optimizer.step()
+                if self._n_updates % log["init"].get("policy_delay", 1) == 0:
+                    self.actor.optimizer.step()
 
         def learn(self, total_timesteps, callback=None):
             log["total_timesteps"] = total_timesteps
@@ -521,8 +617,10 @@ def _fake_sb3(monkeypatch, log):
                 for _ in range(kw["train_freq"][0]):
                     self.num_timesteps += 1
                     callback.on_step()
+                self._current_progress_remaining = 1.0 - self.num_timesteps / total_timesteps
                 if self.num_timesteps > kw["learning_starts"]:
                     self.updates += 1
+                    self.train(kw["gradient_steps"], kw["batch_size"])
             return self
 
         def predict(self, obs, deterministic=False):
@@ -531,8 +629,8 @@ def _fake_sb3(monkeypatch, log):
 
     sb3 = types.ModuleType("stable_baselines3")
     sb3.__version__ = "fake"
-    sb3.TD3 = type("TD3", (Algo,), {})
-    sb3.SAC = type("SAC", (Algo,), {})
+    sb3.TD3 = type("TD3", (Algo,), {"kind": "td3"})
+    sb3.SAC = type("SAC", (Algo,), {"kind": "sac"})
     common = types.ModuleType("stable_baselines3.common")
     callbacks = types.ModuleType("stable_baselines3.common.callbacks")
     callbacks.BaseCallback = BaseCallback
@@ -588,6 +686,58 @@ def test_train_sb3_builds_learns_evaluates_and_saves(algo, tmp_path, monkeypatch
     _, forward = _fake_actor(fam.name, np.random.default_rng(3))
     obs = np.random.default_rng(0).normal(0, 1, (4, 11)).astype(np.float32)
     np.testing.assert_allclose(peer_sb3.mlp_actor_numpy(w)(obs), forward(obs), rtol=1e-5, atol=1e-6)
+
+
+def test_sb3_side_keeps_the_critics_own_rate(tmp_path, monkeypatch):
+    """The paper table through train_sb3 on a fake SB3 whose TD3 does what SB3's does with its
+    one learning_rate (both Adams built at lr_schedule(1); every train() first resets both to
+    lr_schedule(progress)): td3_with_critic_rate's class trains the critic at critic_lr and the
+    actor at lr at every gradient step, and holds the rates between train() calls too."""
+    log = {"predict": []}
+    _fake_sb3(monkeypatch, log)
+    monkeypatch.setattr(peer_sb3, "gym_eval", lambda policy, episodes, seed: [0.0] * episodes)
+    import stable_baselines3 as sb3
+
+    s = {**peer_sb3.PAPER_SETTINGS, "steps": 600, "learning_starts": 150, "train_freq": 100, "gradient_steps": 4,
+         "eval_every": 300, "eval_episodes": 1}
+    for algo in peer_sb3.ALGOS:
+        log.pop("steps", None), log.pop("logged", None)
+        peer_sb3.train_sb3(algo, 0, s, tmp_path / algo)
+        model = log["model"]
+        assert isinstance(model, sb3.TD3) and type(model).__name__ == "TD3CriticRate"
+        assert log["init"]["learning_rate"] == 3e-4 and "critic_learning_rate" not in log["init"]  # the subclass's
+        # 5 update phases (after steps 200, 300, ..., 600) x 4 critic steps, every 2nd with an actor step
+        assert sorted(set(log["steps"])) == [("actor", 3e-4), ("critic", 3e-3)]
+        assert [n for n, _ in log["steps"]].count("critic") == 20 and [n for n, _ in log["steps"]].count("actor") == 10
+        assert model.critic.optimizer.param_groups[0]["lr"] == 3e-3 and model.actor.optimizer.param_groups[0]["lr"] == 3e-4
+        assert log["logged"].count(("train/critic_learning_rate", 3e-3)) == 5
+        # the critics saved for the value-bias diagnostic: critic_seed0.npz computes every q_network
+        q = peer_sb3.mlp_critics(dict(np.load(tmp_path / algo / "critic_seed0.npz")))
+        obs, act = np.random.default_rng(1).normal(0, 1, (5, 11)), np.random.default_rng(2).uniform(-1, 1, (5, 3))
+        want = np.stack([_seq(net, np.concatenate([obs, act], -1))[:, 0] for net in model.critic.q_networks])
+        assert want.shape == (1 if algo == "td3_single" else 2, 5)
+        np.testing.assert_allclose(q(obs, act), want, rtol=1e-5, atol=1e-5)
+    # constructed directly: the rate holds before any train(), and after a train() that SB3's
+    # update resets to the one learning_rate (the base class alone does reset it: the control)
+    cls = peer_sb3.td3_with_critic_rate(sb3.TD3)
+    m = cls("MlpPolicy", None, learning_rate=1e-4, critic_learning_rate=5e-3, seed=0)
+    assert m.critic.optimizer.param_groups[0]["lr"] == 5e-3 and m.actor.optimizer.param_groups[0]["lr"] == 1e-4
+    m.critic.optimizer.param_groups[0]["lr"] = 1.0
+    m.train(2)
+    assert m.critic.optimizer.param_groups[0]["lr"] == 5e-3 and m.actor.optimizer.param_groups[0]["lr"] == 1e-4
+    plain = sb3.TD3("MlpPolicy", None, learning_rate=1e-4, seed=0)
+    plain.critic.optimizer.param_groups[0]["lr"] = 5e-3
+    plain.train(2)
+    assert plain.critic.optimizer.param_groups[0]["lr"] == 1e-4  # SB3's train() alone: one rate for both
+    none = cls("MlpPolicy", None, learning_rate=1e-4, seed=0)  # critic_learning_rate=None: SB3's behaviour
+    none.train(1)
+    assert none.critic.optimizer.param_groups[0]["lr"] == 1e-4
+    # the budget table (no critic_lr) trains with SB3's own TD3 and its one rate
+    log.pop("steps")
+    peer_sb3.train_sb3("td3", 0, {**peer_sb3.SETTINGS, **{k: s[k] for k in ("steps", "learning_starts", "train_freq",
+                                                                           "gradient_steps", "eval_every",
+                                                                           "eval_episodes")}}, tmp_path / "budget")
+    assert type(log["model"]) is sb3.TD3 and sorted(set(log["steps"])) == [("actor", 1e-3), ("critic", 1e-3)]
 
 
 def test_mjx_scores_play_every_policy_at_the_reference(monkeypatch):
@@ -661,15 +811,17 @@ ENGINE_TRANSLATION = {
     "sac": {**_COMMON_ENGINE, "ent_coef_init": ("ent_coef_init",), "target_entropy": ("target_entropy",),
             "log_prob": ("sac_log_prob",)},
 }
-_OTHER_ENGINE = {"steps": 60_000, "learning_starts": 321, "hidden": [7, 5], "lr": 7e-4, "batch_size": 96,
-                 "buffer_size": 12_345, "train_freq": 100, "gradient_steps": 60, "tau": 0.02, "gamma": 0.97,
+# the paper table: lr is the actor's rate, critic_lr the critics'
+ENGINE_TRANSLATION["td3_paper"] = {**ENGINE_TRANSLATION["td3"], "lr": ("actor_lr",), "critic_lr": ("critic_lr",)}
+_OTHER_ENGINE = {"steps": 60_000, "learning_starts": 321, "hidden": [7, 5], "lr": 7e-4, "critic_lr": 2e-3,
+                 "batch_size": 96, "buffer_size": 12_345, "train_freq": 250, "gradient_steps": 60, "tau": 0.02, "gamma": 0.97,
                  "init": "flax", "eval_every": 400, "eval_episodes": 3, "policy_delay": 5, "expl_noise": 0.3,
                  "target_noise": 0.3, "target_noise_clip": 0.4, "ent_coef_init": 0.3, "target_entropy": -1.5,
                  "log_prob": "exact"}
 
 
-@pytest.mark.parametrize("family", ["td3", "sac"])
-def test_engine_overrides_translate_every_key_of_the_table(family):
+@pytest.mark.parametrize("family,table", TABLES)
+def test_engine_overrides_translate_every_key_of_the_table(family, table):
     """engine_overrides: each key of the table set to another value moves its Config fields to
     that value, and no other field (a key dropped from the translation fails even where the
     table equals the engine's default); target_update_interval has one accepted value."""
@@ -678,7 +830,7 @@ def test_engine_overrides_translate_every_key_of_the_table(family):
     from expectjax import config as config_lib
 
     fam = peer_sb3.FAMILIES[family]
-    s, spec = fam.settings, ENGINE_TRANSLATION[family]
+    s, spec = fam.table(table).settings, ENGINE_TRANSLATION[_spec_name(family, table)]
     assert set(s) == set(spec) | ({"target_update_interval"} if family == "sac" else set())
     for algo in fam.algos:
         base = dataclasses.asdict(config_lib.parse(peer_sb3.engine_overrides(algo, 2, "/tmp/x", s)))
