@@ -17,7 +17,7 @@ critic lr 3e-3, batch 100, [400, 300], buffer 3e5, train_freq = gradient_steps =
 policy delay 2, target noise 0.2 clipped at 0.5, exploration N(0, 0.1), PyTorch's init, 1M steps)
 with the warm-up cut from the paper's 70 000 steps (``PAPER_LEARNING_STARTS``) to 10 000 on both
 sides (``learning_starts=70000`` gives the paper's; the value used is in summary.json's
-settings, each SB3 seed file's and the engine's config.json); run root /work/peer_runs_paper,
+settings, each SB3 seed file's and the engine's config.json); run root runs/peer_runs_paper,
 results in experiments/results/peer_sb3_hopper_paper/. Available, not yet run. SB3's TD3 has one
 learning_rate for both networks and resets both optimisers to it at every train(); the SB3 side
 of this table trains with :func:`td3_with_critic_rate`'s subclass, whose critic optimiser keeps
@@ -245,7 +245,7 @@ class Table:
 
 
 DEFAULT_TABLE = "budget"  # each family's own table (Family.settings, Family.results)
-DEFAULT_ROOT = "/work/peer_runs"
+DEFAULT_ROOT = "runs/peer_runs"  # under the ignored runs/ of the checkout
 
 
 @dataclasses.dataclass(frozen=True)
@@ -276,7 +276,7 @@ class Family:
 
 FAMILIES: Dict[str, Family] = {
     "td3": Family("td3", ALGOS, SETTINGS, RESIDUAL_DIFFERENCES, RESULTS, "TD3", _td3_engine_keys, _td3_sb3_keys, True,
-                  tables={"paper": Table(PAPER_SETTINGS, PAPER_RESULTS, "/work/peer_runs_paper")}),
+                  tables={"paper": Table(PAPER_SETTINGS, PAPER_RESULTS, "runs/peer_runs_paper")}),
     "sac": Family("sac", SAC_ALGOS, SAC_SETTINGS, SAC_RESIDUAL_DIFFERENCES, SAC_RESULTS, "SAC", _sac_engine_keys,
                   _sac_sb3_keys, False),
 }
