@@ -92,7 +92,7 @@ def test_batched_resets_give_the_same_training_bit_for_bit():
     assert len(np.unique(np.asarray(st0.env_state.info["omega"]))) > 1  # DR drew different omegas
     raw = lambda x: jax.random.key_data(x) if jax.numpy.issubdtype(x.dtype, jax.dtypes.prng_key) else x  # noqa: E731
     a, b = jax.tree_util.tree_leaves(st0), jax.tree_util.tree_leaves(st1)
-    assert len(a) == len(b) == 77
+    assert len(a) == len(b) == 78  # every leaf of the state, the slots' warm-up flag included
     for x, y in zip(a, b):
         np.testing.assert_array_equal(raw(x), raw(y))
     for k in m0:
