@@ -447,11 +447,16 @@ def sb3_actor_weights(model) -> Dict[str, np.ndarray]:
 
     actor = model.actor
     layers = list(actor.latent_pi) + [actor.mu] if hasattr(actor, "latent_pi") else list(actor.mu)
+    return _linear_arrays(layers, "", torch.nn.Linear)
+
+
+def _linear_arrays(layers, prefix: str, linear) -> Dict[str, np.ndarray]:
+    """``{prefix}W{i}`` (in, out) and ``{prefix}b{i}`` of the i-th ``linear`` layer among ``layers``."""
     out, i = {}, 0
     for layer in layers:
-        if isinstance(layer, torch.nn.Linear):
-            out[f"W{i}"] = layer.weight.detach().cpu().numpy().T.astype(np.float32)
-            out[f"b{i}"] = layer.bias.detach().cpu().numpy().astype(np.float32)
+        if isinstance(layer, linear):
+            out[f"{prefix}W{i}"] = layer.weight.detach().cpu().numpy().T.astype(np.float32)
+            out[f"{prefix}b{i}"] = layer.bias.detach().cpu().numpy().astype(np.float32)
             i += 1
     return out
 
@@ -464,12 +469,7 @@ def sb3_critic_weights(model) -> Dict[str, np.ndarray]:
 
     out = {}
     for j, q_net in enumerate(model.critic.q_networks):
-        i = 0
-        for layer in q_net:
-            if isinstance(layer, torch.nn.Linear):
-                out[f"Q{j}_W{i}"] = layer.weight.detach().cpu().numpy().T.astype(np.float32)
-                out[f"Q{j}_b{i}"] = layer.bias.detach().cpu().numpy().astype(np.float32)
-                i += 1
+        out.update(_linear_arrays(q_net, f"Q{j}_", torch.nn.Linear))
     return out
 
 
