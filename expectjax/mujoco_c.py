@@ -19,12 +19,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from expectjax.algos.collector import action_scaler
+from expectjax.envs.records import RECORDS
 
 __all__ = ["GYM_IDS", "DEFAULT_CHUNK", "CEngine", "c_engine", "initial_states", "c_returns", "run_policy",
            "episode_differences"]
 
-GYM_IDS = {"ant": "Ant-v4", "halfcheetah": "HalfCheetah-v4", "hopper": "Hopper-v4",
-           "walker2d": "Walker2d-v4", "humanoidstandup": "HumanoidStandup-v4"}
+GYM_IDS = {r.name: r.gym_id for r in RECORDS}  # engine base env -> Gymnasium id
 DEFAULT_CHUNK = 512  # C episode slots stepped together (each a Gymnasium env of its own)
 
 

@@ -200,3 +200,29 @@ def test_unknown_set_name_lists_the_valid_ones():
     assert isinstance(err.value, robust.UnknownNameError)
     for name in envs.ENV_NAMES + envs.SET_NAMES:
         assert name in str(err.value)
+
+
+def test_env_records_are_the_tables():
+    """One record per base env; the old per-env tables are derived from the records."""
+    from expectjax import mujoco_c
+    from expectjax.envs import records, registry
+
+    names = tuple(r.name for r in records.RECORDS)
+    assert robust.BASE_ENV_NAMES == envs.ENV_NAMES == names
+    assert mujoco_c.GYM_IDS == {r.name: r.gym_id for r in records.RECORDS}
+    assert registry.SOLVER_DEFAULTS == {r.name: dict(r.solver) for r in records.RECORDS}
+    assert robust.SET_NAMES == tuple(s for r in records.RECORDS for s, _ in r.sets)
+    assert all(robust.SETS[s].env == r.name for r in records.RECORDS for s, _ in r.sets)
+
+
+def test_env_record_check_refuses_incomplete_or_repeated_records():
+    from expectjax.envs import records
+
+    hopper = records.record("hopper")
+    records._check(records.RECORDS)
+    for bad in (dataclasses.replace(hopper, gym_id=""),
+                dataclasses.replace(hopper, solver=dict(solver_iterations=8)),
+                dataclasses.replace(hopper, name="hopper_b", gym_id="Hopper-b", sets=(("hopper1", hopper.sets[0][1]),)),
+                dataclasses.replace(hopper, name="hopper_b", sets=())):
+        with pytest.raises(ValueError):
+            records._check(records.RECORDS + (bad,))

@@ -11,10 +11,11 @@ load on first use (``envs.Hopper``, ``envs.make``). See docs/envs.md for the def
 set table with its quirks and the solver choice.
 """
 
+from expectjax.envs.records import RECORDS, EnvRecord
 from expectjax.envs.registry import ENV_NAMES, NAMES, SET_NAMES, SOLVER_DEFAULTS, TOY_ENV, TOY_ENVS, make, make_env
 from expectjax.envs.robust import Param, UncertaintySet, UncertaintySetLike, UnknownNameError, uncertainty_set
 
-_LAZY = ("LocomotionEnv", "Ant", "HalfCheetah", "Hopper", "Walker2d", "HumanoidStandup")
+_LAZY = ("LocomotionEnv", *(r.cls for r in RECORDS))  # the classes: Ant, HalfCheetah, ...
 
 __all__ = [
     "ENV_NAMES",
@@ -23,6 +24,8 @@ __all__ = [
     "TOY_ENV",
     "TOY_ENVS",
     "SOLVER_DEFAULTS",
+    "RECORDS",
+    "EnvRecord",
     "make",
     "make_env",
     "uncertainty_set",
@@ -39,6 +42,6 @@ def __getattr__(name):  # PEP 562: the MJX modules load on first use
 
     if name in _LAZY:
         return getattr(importlib.import_module("expectjax.envs.locomotion"), name)
-    if name in ("locomotion", "mjx_compat"):
+    if name in ("locomotion", "mjx_compat"):  # records, registry, robust: imported above
         return importlib.import_module(f"expectjax.envs.{name}")
     raise AttributeError(f"module 'expectjax.envs' has no attribute {name!r}")

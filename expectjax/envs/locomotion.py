@@ -37,6 +37,7 @@ from brax.envs.base import PipelineEnv, State
 from mujoco import mjx
 
 from expectjax.envs.mjx_compat import CComFrame, c_compatible_collisions, check_versions, installed_versions
+from expectjax.envs.records import RECORDS
 from expectjax.envs.robust import UncertaintySet
 
 check_versions(*installed_versions())
@@ -467,6 +468,19 @@ class HumanoidStandup(LocomotionEnv):
         return reward, jnp.zeros((), jnp.float32), metrics
 
 
-ENV_CLASSES: dict[str, type[LocomotionEnv]] = {
-    cls.env_name: cls for cls in (Ant, HalfCheetah, Hopper, Walker2d, HumanoidStandup)
-}
+def _env_classes() -> dict[str, type[LocomotionEnv]]:
+    """Base env name -> class, one per env record; raises if a record's class is missing here or
+    names another env."""
+    out = {}
+    for r in RECORDS:
+        cls = globals().get(r.cls)
+        if not (isinstance(cls, type) and issubclass(cls, LocomotionEnv)):
+            raise ImportError(f"env record {r.name!r} names class {r.cls!r}, which is no LocomotionEnv "
+                              f"of {__name__}")
+        if cls.env_name != r.name:
+            raise ImportError(f"env record {r.name!r}: class {r.cls} has env_name {cls.env_name!r}")
+        out[r.name] = cls
+    return out
+
+
+ENV_CLASSES: dict[str, type[LocomotionEnv]] = _env_classes()

@@ -1,4 +1,5 @@
-"""The env registry: every env name, what builds it, and the per-env solver defaults.
+"""The env registry: every env name, what builds it, and the per-env solver defaults (from the
+env records, :mod:`expectjax.envs.records`).
 
 ``make(name)`` builds any registered env: the five base envs (empty set, D = 0), the 15 set
 names, and the toy ``pointmass`` (:class:`expectjax.toy.PointMass`; ``pointmass2`` / ``pointmass3``: the same
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
+from expectjax.envs.records import RECORDS
 from expectjax.envs.robust import BASE_ENV_NAMES, SET_NAMES, UnknownNameError, uncertainty_set
 
 __all__ = ["ENV_NAMES", "SET_NAMES", "TOY_ENV", "TOY_ENVS", "NAMES", "REGISTRY", "SOLVER_DEFAULTS", "make", "make_env"]
@@ -32,13 +34,8 @@ TOY_ENVS = tuple(TOY_SET_DIMS)
 # and max(1.5 x that count, count + 2), rounded up to even.
 # ls_iterations 8, twice the smallest value that was exact for Ant, HalfCheetah, Hopper and
 # HumanoidStandup (Walker: within 1e-4 of ls=50 over 50 steps, 7e-4 from Gymnasium).
-SOLVER_DEFAULTS: dict[str, dict[str, int]] = {
-    "ant": dict(solver_iterations=16, ls_iterations=8),
-    "halfcheetah": dict(solver_iterations=12, ls_iterations=8),
-    "hopper": dict(solver_iterations=8, ls_iterations=8),
-    "walker2d": dict(solver_iterations=12, ls_iterations=8),
-    "humanoidstandup": dict(solver_iterations=16, ls_iterations=8),
-}
+# The values are in the env records (expectjax/envs/records.py).
+SOLVER_DEFAULTS: dict[str, dict[str, int]] = {r.name: dict(r.solver) for r in RECORDS}
 
 _OVERRIDES = ("solver_iterations", "ls_iterations", "solver", "episode_length", "use_contact_forces")
 
@@ -57,9 +54,8 @@ def _check_overrides(overrides: dict) -> None:
 
 def _make_locomotion(name: str, **overrides):
     """A MuJoCo env (Gymnasium v4 parity) with the uncertainty set ``name``."""
-    from expectjax.envs.locomotion import ENV_CLASSES
+    from expectjax.envs.locomotion import ENV_CLASSES  # one class per env record, checked at its import
 
-    assert set(ENV_CLASSES) == set(ENV_NAMES) == set(SOLVER_DEFAULTS)
     uset = uncertainty_set(name)
     _check_overrides(overrides)
     if "use_contact_forces" in overrides and uset.env != "ant":

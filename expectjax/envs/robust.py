@@ -5,8 +5,9 @@ small float32 vector carried in each env slot's state; :meth:`UncertaintySet.app
 it into the physics model with ``.at[].set``, so that under ``jax.vmap`` only the written
 leaves (``body_mass`` / ``geom_friction``) are batched, never the whole model.
 
-The table follows the paper's appendix table (which agrees with the configs of M2TD3's public
-repository, Tanabe et al. 2022), quirks included on purpose:
+The table (its rows in :data:`expectjax.envs.records.RECORDS`, one record per env) follows the
+paper's appendix table (which agrees with the configs of M2TD3's public repository, Tanabe et
+al. 2022), quirks included on purpose:
 
 * values are absolute (not scales); a mass writes ``body_mass`` only, the inertia is left
   as it is (as M2TD3 does);
@@ -34,6 +35,8 @@ from typing import Any, Protocol, runtime_checkable
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from expectjax.envs.records import RECORDS
 
 __all__ = [
     "Param",
@@ -252,64 +255,19 @@ class UncertaintySet:
 
 
 # --- the benchmark's sets ---------------------------------------------------------------
+# The rows live in the env records (expectjax/envs/records.py), one record per base env.
 
-def _mass(name: str, body: int) -> Param:
-    return Param(name, BODY_MASS, body)
-
-
-def _friction(name: str, geom: int | str) -> Param:
-    return Param(name, GEOM_FRICTION, geom)
-
-
-_FLOOR = 0  # geom 0 is the floor in every Gymnasium locomotion XML used here
-
-# (name, env, [(param, low, high, reference), ...])
-_TABLE = [
-    ("ant1", "ant", [(_mass("torso_mass", 1), 0.1, 3.0, 0.33)]),
-    ("ant2", "ant", [(_mass("torso_mass", 1), 0.1, 3.0, 0.33),
-                     (_mass("front_left_leg_mass", 2), 0.01, 3.0, 0.04)]),
-    # body 4: the unnamed lower segment of the front-LEFT leg (M2TD3: "front right leg").
-    ("ant3", "ant", [(_mass("torso_mass", 1), 0.1, 3.0, 0.33),
-                     (_mass("front_left_leg_mass", 2), 0.01, 3.0, 0.04),
-                     (_mass("body4_mass", 4), 0.01, 3.0, 0.06)]),
-    ("halfcheetah1", "halfcheetah", [(_friction("world_friction", ALL_GEOMS), 0.1, 4.0, 0.4)]),
-    ("halfcheetah2", "halfcheetah", [(_friction("world_friction", ALL_GEOMS), 0.1, 4.0, 0.4),
-                                     (_mass("torso_mass", 1), 0.1, 7.0, 6.36)]),
-    ("halfcheetah3", "halfcheetah", [(_friction("world_friction", ALL_GEOMS), 0.1, 4.0, 0.4),
-                                     (_mass("torso_mass", 1), 0.1, 7.0, 6.36),
-                                     (_mass("bthigh_mass", 2), 0.1, 3.0, 1.53)]),
-    ("hopper1", "hopper", [(_friction("world_friction", _FLOOR), 0.1, 3.0, 1.0)]),
-    ("hopper2", "hopper", [(_friction("world_friction", _FLOOR), 0.1, 3.0, 1.0),
-                           (_mass("torso_mass", 1), 0.1, 3.0, 3.53)]),
-    ("hopper3", "hopper", [(_friction("world_friction", _FLOOR), 0.1, 3.0, 1.0),
-                           (_mass("torso_mass", 1), 0.1, 3.0, 3.53),
-                           (_mass("thigh_mass", 2), 0.1, 4.0, 3.93)]),
-    ("walker1", "walker2d", [(_friction("world_friction", _FLOOR), 0.1, 4.0, 0.7)]),
-    ("walker2", "walker2d", [(_friction("world_friction", _FLOOR), 0.1, 4.0, 0.7),
-                             (_mass("torso_mass", 1), 0.1, 5.0, 3.53)]),
-    ("walker3", "walker2d", [(_friction("world_friction", _FLOOR), 0.1, 4.0, 0.7),
-                             (_mass("torso_mass", 1), 0.1, 5.0, 3.53),
-                             (_mass("thigh_mass", 2), 0.1, 6.0, 3.93)]),
-    ("humanoidstandup1", "humanoidstandup", [(_mass("torso_mass", 1), 0.1, 16.0, 8.32)]),
-    ("humanoidstandup2", "humanoidstandup", [(_mass("torso_mass", 1), 0.1, 16.0, 8.32),
-                                             (_mass("right_foot_mass", 6), 0.1, 8.0, 1.77)]),
-    # right-foot range [0.1, 5.0] here, [0.1, 8.0] in set 2: as in the paper and M2TD3.
-    ("humanoidstandup3", "humanoidstandup", [(_mass("torso_mass", 1), 0.1, 16.0, 8.32),
-                                             (_mass("right_foot_mass", 6), 0.1, 5.0, 1.77),
-                                             (_mass("left_thigh_mass", 7), 0.1, 8.0, 4.53)]),
-]
-
-BASE_ENV_NAMES = ("ant", "halfcheetah", "hopper", "walker2d", "humanoidstandup")
+BASE_ENV_NAMES: tuple[str, ...] = tuple(r.name for r in RECORDS)
 
 
 def _build(name, env, rows) -> UncertaintySet:
     return UncertaintySet(
         name=name, env=env,
-        params=tuple(r[0] for r in rows),
-        low=[r[1] for r in rows], high=[r[2] for r in rows], reference=[r[3] for r in rows])
+        params=tuple(Param(pname, field, index) for pname, field, index, *_ in rows),
+        low=[r[3] for r in rows], high=[r[4] for r in rows], reference=[r[5] for r in rows])
 
 
-SETS: dict[str, UncertaintySet] = {name: _build(name, env, rows) for name, env, rows in _TABLE}
+SETS: dict[str, UncertaintySet] = {name: _build(name, r.name, rows) for r in RECORDS for name, rows in r.sets}
 SET_NAMES: tuple[str, ...] = tuple(SETS)
 _EMPTY = {env: _build(env, env, []) for env in BASE_ENV_NAMES}
 
