@@ -716,6 +716,7 @@ def write_report(args: Args, budget: Budget, cells: list[Cell], status: dict) ->
             md += [common.md_table(["claim", "ours", "Δ ± SE (ours)", "paper's cells"],
                                    [[k, v["text"], _fmt_diff(v, unit), v["paper"]] for k, v in claims.items()]), ""]
         md += bias_section(env_cells, env_loaded, unit)
+        md += rules_section(env_cells, env_loaded, unit)
         figures += make_figures(args, env, env_cells, env_loaded, stats, pcells, out / "figures")
     if args.table == "numenvs":
         md += numenvs_section(cells, loaded)
@@ -792,6 +793,44 @@ def orderings(table: str, stats: dict, pcells: dict, present=None) -> dict:
 
 
 BIAS_KEYS = ("q", "g", "bias", "q0", "g0")
+
+
+def reporting_rules(cell: dict, alpha: Optional[float] = None, late: float = 0.6) -> dict:
+    """Per run, the nominal return under three reporting rules (the paper does not say which
+    its Table 1 uses): the final policy's (cell.json), the best of the training-time evaluations
+    and the final one, and the mean of those at >= ``late`` x steps. {rule: common.stat}."""
+    steps = cell["settings"]["steps"]
+    by_run: dict[int, dict[int, float]] = {}
+    for r in cell["runs"]:
+        if alpha is None or (r["alpha"] is not None and abs(r["alpha"] - alpha) < 1e-9):
+            by_run[r["index"]] = {steps: r["nominal"]}
+    for e in cell.get("evals", []):
+        if e["run"] in by_run and e.get("nominal") is not None:
+            by_run[e["run"]].setdefault(e["step"], e["nominal"])
+    runs = [v for v in by_run.values() if v.get(steps) is not None]
+    return {"final": common.stat([v[steps] for v in runs]),
+            "best": common.stat([max(v.values()) for v in runs]),
+            "late": common.stat([np.mean([x for s, x in v.items() if s >= late * steps]) for v in runs])}
+
+
+def rules_section(env_cells: dict, loaded: dict, unit: float) -> list[str]:
+    rows = []
+    for cid, c in env_cells.items():
+        d = loaded[cid]
+        if isinstance(c, DerivedCell) and d is not None and loaded.get(c.source):
+            d = {**d, "evals": loaded[c.source]["evals"]}  # its runs' evaluations, by run index
+        if d is None or not d.get("evals"):
+            continue
+        for a in sorted({r["alpha"] for r in d["runs"] if r["alpha"] is not None}) or [None]:
+            st = reporting_rules(d, a)
+            rows.append([c.label + (f" α={a:g}" if a is not None else "")]
+                        + [common.fmt(st[k]["mean"], st[k]["se"], unit, st[k]["n"]) for k in ("final", "best", "late")])
+    if not rows:
+        return []
+    return ["Nominal return under three reporting rules (the paper does not say which its Table 1 uses): the "
+            "final policy, the best of the `eval_every` evaluations and the final one, and the mean of those at "
+            ">= 60 % of the steps. Mean ± SE over seeds.", "",
+            common.md_table(["method", "final", "best evaluation", "mean of the late evaluations"], rows), ""]
 
 
 def bias_section(env_cells: dict, loaded: dict, unit: float) -> list[str]:

@@ -289,3 +289,21 @@ def test_value_bias_along_training_figure(tmp_path, monkeypatch):
     np.testing.assert_allclose(got["TD3 twin critic"][0]["rel_bias"], [-0.5, -0.5])
     fig = real(got)
     assert len(fig.axes) == 2 * 3
+
+
+def test_reporting_rules_final_best_and_late_per_run():
+    """final = cell.json's score, best = max over the evaluations and the final one, late = mean
+    of those at >= 60 % of the steps; per alpha for a sweep."""
+    from experiments import reproduce
+
+    cell = {"settings": {"steps": 1000},
+            "runs": [{"index": 0, "alpha": 0.2, "nominal": 10.0}, {"index": 1, "alpha": 0.2, "nominal": 30.0},
+                     {"index": 2, "alpha": 0.5, "nominal": 99.0}],
+            "evals": [{"run": 0, "step": 200, "nominal": 50.0}, {"run": 0, "step": 800, "nominal": 20.0},
+                      {"run": 1, "step": 200, "nominal": 5.0}, {"run": 1, "step": 600, "nominal": 40.0},
+                      {"run": 2, "step": 800, "nominal": 1.0}]}
+    st = reproduce.reporting_rules(cell, 0.2)
+    assert st["final"]["mean"] == 20.0 and st["final"]["n"] == 2
+    assert st["best"]["mean"] == (50.0 + 40.0) / 2
+    assert st["late"]["mean"] == ((20.0 + 10.0) / 2 + (40.0 + 30.0) / 2) / 2
+    assert reproduce.reporting_rules(cell, 0.5)["best"]["mean"] == 99.0
