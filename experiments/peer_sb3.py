@@ -11,6 +11,12 @@ translations (:func:`engine_overrides`, :func:`sb3_kwargs`), and compares them:
 * ``family=sac``: SAC (twin critics) and SAC with one critic, ``SAC_SETTINGS``; results in
   experiments/results/peer_sb3_hopper_sac/.
 
+``env=hopper`` (the default: Gymnasium ``Hopper-v4`` on the SB3 side, the engine's ``hopper``) or
+``env=halfcheetah`` (``HalfCheetah-v4`` / ``halfcheetah``; both action boxes are [-1, 1]): each env
+reports to its own folders, hopper's named above, another env's with its name in hopper's place
+(experiments/results/peer_sb3_halfcheetah/, peer_sb3_halfcheetah_sac/), and has its own run roots
+(runs/peer_runs_halfcheetah, runs/peer_runs_halfcheetah_sac); ``ENVS`` lists them.
+
 Each family's own table is ``table=budget`` (the default: what 2 shared CPU cores allow). The TD3
 family also has ``table=paper``, ``PAPER_SETTINGS``: the paper's hyperparameters (actor lr 3e-4,
 critic lr 3e-3, batch 100, [400, 300], buffer 3e5, train_freq = gradient_steps = 100, tau 0.005,
@@ -44,7 +50,7 @@ on the same states, which needs the engine critics in the same layout (from para
 
 Subcommands (``key=value`` arguments after the subcommand)::
 
-    # SB3 side: Gymnasium Hopper-v4 (C MuJoCo), deterministic evaluation episodes every
+    # SB3 side: Gymnasium Hopper-v4 (env=halfcheetah: HalfCheetah-v4; C MuJoCo), deterministic evaluation episodes every
     # eval_every steps on C MuJoCo. Needs the `peer` extra (torch, stable-baselines3).
     /work/peer-venv/bin/python experiments/peer_sb3.py sb3 algos=td3,td3_single seeds=5 root=/work/peer_runs
     # engine side: python -m expectjax.run, all seeds of one algo in one program; evaluation
@@ -61,6 +67,8 @@ Subcommands (``key=value`` arguments after the subcommand)::
     python experiments/peer_sb3.py settings      # the table and both translations
     # the SAC family: the same subcommands with family=sac (and its own root), e.g.
     /work/peer-venv/bin/python experiments/peer_sb3.py sb3 family=sac algos=sac seeds=5 root=/work/peer_runs_sac
+    # HalfCheetah: the same subcommands with env=halfcheetah, e.g.
+    /work/peer-venv/bin/python experiments/peer_sb3.py sb3 env=halfcheetah algos=td3 seeds=8 root=/work/peer_runs_halfcheetah
 
 What is identical by construction and what is not is listed in ``RESIDUAL_DIFFERENCES`` and
 ``SAC_RESIDUAL_DIFFERENCES`` (and the results READMEs).
@@ -90,8 +98,35 @@ SAC_ALGOS = ("sac", "sac_single")
 ENGINES = ("sb3", "expectjax")
 SIMS = ("mujoco", "mjx")  # C MuJoCo (Gymnasium), MJX
 CROSS_SEED = 20_000  # the cross step's episodes: reset keys split(key(CROSS_SEED), episodes), the same for every policy
-GYM_ENV = "Hopper-v4"
+GYM_ENV = "Hopper-v4"  # env=hopper's (the default); ENVS has every env's
 ENGINE_ENV = "hopper"
+# env=NAME: the engine's env name -> its Gymnasium id (the SB3 side) and title. Both have the action
+# box [-1, 1] (the XML's ctrlrange), so an actor's tanh output is the action on either simulator.
+ENVS: Dict[str, tuple] = {"hopper": ("Hopper-v4", "Hopper"), "halfcheetah": ("HalfCheetah-v4", "HalfCheetah")}
+DEFAULT_ENV = "hopper"
+
+
+def gym_id(env: str) -> str:
+    """The Gymnasium id of the engine env ``env`` (``ENVS``; a clear error naming the accepted ones)."""
+    if env not in ENVS:
+        raise ValueError(f"unknown env {env!r}; accepted: {', '.join(ENVS)}")
+    return ENVS[env][0]
+
+
+def env_results(path: Path, env: str) -> Path:
+    """A table's results folder for ``env``: hopper's as named (peer_sb3_hopper...), another env's
+    with the env in hopper's place (peer_sb3_halfcheetah, peer_sb3_halfcheetah_sac, ...)."""
+    gym_id(env)
+    return path if env == DEFAULT_ENV else path.with_name(path.name.replace("hopper", env, 1))
+
+
+def env_root(root: str, family: str, env: str) -> str:
+    """A table's default run root for ``env``: hopper's as named; another env's
+    runs/peer_runs_<env> (family td3) or runs/peer_runs_<env>_<family>, a root of its own per family."""
+    gym_id(env)
+    if env == DEFAULT_ENV:
+        return root
+    return f"{root}_{env}" + ("" if family == "td3" else f"_{family}")
 
 # --------------------------------------------------------------------------- the tables
 # One table per family, written once, translated for both sides below. The budget (2 shared CPU
@@ -154,7 +189,7 @@ SAC_SETTINGS: Dict[str, Any] = dict(  # the SAC family (stable_baselines3.SAC): 
     tau=0.005,
     gamma=0.99,
     ent_coef_init=1.0,  # ent_coef="auto": log(ent_coef) learnt, starting at 1.0
-    target_entropy="auto",  # -dim(A) (-3 on Hopper)
+    target_entropy="auto",  # -dim(A) (-3 on Hopper, -6 on HalfCheetah)
     target_update_interval=1,  # Polyak update of the target critics after every gradient step
     log_prob="sb3",  # log pi's tanh correction: sum log(1 - tanh(u)^2 + 1e-6), SB3's
     init="torch",
@@ -167,6 +202,19 @@ _COMMON_DIFFERENCES = (
     "iterations); the engine trains on MJX (float32, Newton with the engine's hopper default of 8 solver and 8 "
     "line-search iterations).",
 )
+
+
+def residual_differences(family: str, env: str = DEFAULT_ENV) -> List[str]:
+    """The family's ``residual_differences`` for ``env``: the physics line names that env's solver
+    caps (``expectjax.envs.records``) and the other lines its name."""
+    from expectjax.envs.records import record
+
+    lines = list(FAMILIES[family].residual_differences)
+    if env == DEFAULT_ENV:
+        return lines
+    solver = record(env).solver
+    caps = f"{env} default of {solver['solver_iterations']} solver and {solver['ls_iterations']}"
+    return [x.replace("hopper default of 8 solver and 8", caps) for x in lines]
 
 RESIDUAL_DIFFERENCES = (
     *_COMMON_DIFFERENCES,
@@ -290,12 +338,13 @@ def family_of(algo: str) -> Family:
     raise ValueError(f"algo={algo!r} is not compared here; accepted: {', '.join(accepted)}")
 
 
-def _engine_common(algo: str, seeds: int, out: str, s: Dict[str, Any]) -> List[str]:
+def _engine_common(algo: str, seeds: int, out: str, s: Dict[str, Any], env: str = DEFAULT_ENV) -> List[str]:
     """The arguments both families' engine runs share: env, budget, schedule, networks, evaluation."""
     if s["eval_every"] % s["train_freq"]:
         raise ValueError("eval_every must be a multiple of train_freq")
+    gym_id(env)
     return [
-        f"env={ENGINE_ENV}", f"algo={algo}", f"seeds={seeds}", "seed=0", f"steps={s['steps']}",
+        f"env={env}", f"algo={algo}", f"seeds={seeds}", "seed=0", f"steps={s['steps']}",
         "num_envs=1", f"train_freq={s['train_freq']}", f"gradient_steps={s['gradient_steps']}",
         f"learning_starts={s['learning_starts']}", f"batch_size={s['batch_size']}", f"buffer_size={s['buffer_size']}",
         f"hidden={','.join(str(h) for h in s['hidden'])}", f"actor_lr={s['lr']}", f"critic_lr={s.get('critic_lr', s['lr'])}",
@@ -312,14 +361,15 @@ def _engine_tail(out: str, s: Dict[str, Any]) -> List[str]:
     ]
 
 
-def engine_overrides(algo: str, seeds: int, out: str, s: Optional[Dict[str, Any]] = None) -> List[str]:
+def engine_overrides(algo: str, seeds: int, out: str, s: Optional[Dict[str, Any]] = None,
+                     env: str = DEFAULT_ENV) -> List[str]:
     """The ``python -m expectjax.run`` arguments of the table of ``algo``'s family (``s``: that
     family's table, by default :data:`SETTINGS` or :data:`SAC_SETTINGS`): one env slot, so an
     iteration is train_freq env steps then gradient_steps updates, as SB3's ``train_freq=(N,
-    "step")`` with one env."""
+    "step")`` with one env. ``env``: the engine env (``ENVS``; default hopper)."""
     fam = family_of(algo)
     s = fam.settings if s is None else s
-    return _engine_common(algo, seeds, out, s) + fam.engine_keys(s) + _engine_tail(out, s)
+    return _engine_common(algo, seeds, out, s, env) + fam.engine_keys(s) + _engine_tail(out, s)
 
 
 def sb3_kwargs(algo: str, s: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
@@ -374,11 +424,12 @@ def bootstrap_diff(a, b, n: int = 10_000, seed: int = 0, level: float = 0.95) ->
 @dataclasses.dataclass
 class Args:
     family: str = "td3"  # td3 (td3, td3_single: SETTINGS) | sac (sac, sac_single: SAC_SETTINGS)
+    env: str = DEFAULT_ENV  # hopper (Hopper-v4) | halfcheetah (HalfCheetah-v4): ENVS
     table: str = DEFAULT_TABLE  # budget (the family's table) | paper (td3 only: PAPER_SETTINGS)
     algos: List[str] = dataclasses.field(default_factory=list)  # empty: the family's methods
     seeds: int = 5
-    root: Optional[str] = None  # where runs, curves and SB3 actors are written (outside git); None: the table's
-    results: Optional[str] = None  # None: the table's folder (RESULTS, SAC_RESULTS, PAPER_RESULTS)
+    root: Optional[str] = None  # where runs, curves and SB3 actors are written (outside git); None: the table's (env_root)
+    results: Optional[str] = None  # None: the table's folder (RESULTS, SAC_RESULTS, PAPER_RESULTS; env_results)
     episodes: int = 10  # cross step: episodes per final policy per engine
     steps: Optional[int] = None  # override the table's steps (smoke tests of the pipeline only)
     learning_starts: Optional[int] = None
@@ -398,6 +449,8 @@ def parse_args(argv: Sequence[str]) -> Args:
     a = parse_dotlist(list(argv), Args, error=ArgError, example="family=sac algos=sac seeds=5")
     if a.family not in FAMILIES:
         raise ArgError(f"unknown family {a.family!r}; accepted: {', '.join(FAMILIES)}")
+    if a.env not in ENVS:
+        raise ArgError(f"unknown env {a.env!r}; accepted: {', '.join(ENVS)}")
     fam = FAMILIES[a.family]
     a.algos = list(a.algos) or list(fam.algos)
     bad = [x for x in a.algos if x not in fam.algos]
@@ -408,9 +461,9 @@ def parse_args(argv: Sequence[str]) -> Args:
     except ValueError as e:
         raise ArgError(str(e)) from None
     if a.results is None:
-        a.results = str(table.results)
+        a.results = str(env_results(table.results, a.env))
     if a.root is None:
-        a.root = table.root
+        a.root = env_root(table.root, a.family, a.env)
     bad = [x for x in a.sides if x not in ENGINES]
     if bad:
         raise ArgError(f"unknown sides {bad}; accepted: {', '.join(ENGINES)}")
@@ -519,12 +572,13 @@ def mlp_actor_jax(weights: Dict[str, np.ndarray]):
     return mlp_actor(weights, jnp)
 
 
-def gym_eval(policy, episodes: int, seed: int) -> List[float]:
+def gym_eval(policy, episodes: int, seed: int, gym_env: str = GYM_ENV) -> List[float]:
     """Returns of ``episodes`` deterministic episodes of ``policy`` (obs batch -> action batch) on
-    Gymnasium Hopper-v4 (C MuJoCo, its 1000-step time limit), resets seeded seed, seed+1, ..."""
+    Gymnasium ``gym_env`` (default Hopper-v4; C MuJoCo, its 1000-step time limit), resets seeded
+    seed, seed+1, ..."""
     import gymnasium as gym
 
-    env = gym.make(GYM_ENV)
+    env = gym.make(gym_env)
     rets = []
     for k in range(episodes):
         obs, _ = env.reset(seed=seed + k)
@@ -587,16 +641,18 @@ def sb3_algorithm(algo: str, kw: Dict[str, Any]):
     return td3_with_critic_rate(cls) if "critic_learning_rate" in kw else cls
 
 
-def train_sb3(algo: str, seed: int, s: Dict[str, Any], folder: Path) -> Dict[str, Any]:
-    """One SB3 TD3 or SAC run: curve (deterministic C MuJoCo evaluations after the update phase of
-    each eval_every-th step), wall times, and the final actor's weights (actor.npz)."""
+def train_sb3(algo: str, seed: int, s: Dict[str, Any], folder: Path, env_name: str = DEFAULT_ENV) -> Dict[str, Any]:
+    """One SB3 TD3 or SAC run on ``env_name``'s Gymnasium env (``ENVS``): curve (deterministic C
+    MuJoCo evaluations after the update phase of each eval_every-th step), wall times, and the
+    final actor's weights (actor.npz)."""
     import gymnasium as gym
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.noise import NormalActionNoise
 
     torch.set_num_threads(1)
-    env = gym.make(GYM_ENV)
+    gym_env = gym_id(env_name)
+    env = gym.make(gym_env)
     act_dim = env.action_space.shape[0]
     fam = family_of(algo)
     extra = {}
@@ -609,8 +665,8 @@ def train_sb3(algo: str, seed: int, s: Dict[str, Any], folder: Path) -> Dict[str
 
     def evaluate(step):
         t = time.time()
-        pol = lambda o: model.predict(o, deterministic=True)[0]  # noqa: E731  (actions in [-1, 1]: Hopper's box)
-        rets = gym_eval(pol, s["eval_episodes"], seed=10_000 * (seed + 1))
+        pol = lambda o: model.predict(o, deterministic=True)[0]  # noqa: E731  (actions in [-1, 1]: the env's box)
+        rets = gym_eval(pol, s["eval_episodes"], seed=10_000 * (seed + 1), gym_env=gym_env)
         evals.append({"step": int(step), "mean": float(np.mean(rets)), "returns": rets})
         eval_time[0] += time.time() - t
 
@@ -639,7 +695,7 @@ def train_sb3(algo: str, seed: int, s: Dict[str, Any], folder: Path) -> Dict[str
     np.savez(folder / f"actor_seed{seed}.npz", **w)
     if hasattr(model, "critic"):  # the critics too (ContinuousCritic), for the value-bias diagnostic
         np.savez(folder / f"critic_seed{seed}.npz", **sb3_critic_weights(model))
-    rec = {"engine": "sb3", "algo": algo, "seed": seed, "steps": int(model.num_timesteps), "settings": s, "evals": evals,
+    rec = {"engine": "sb3", "env": gym_env, "algo": algo, "seed": seed, "steps": int(model.num_timesteps), "settings": s, "evals": evals,
            "wall_s": round(wall, 2), "eval_wall_s": round(eval_time[0], 2),
            "train_steps_per_s": round(model.num_timesteps / max(wall - eval_time[0], 1e-9), 1),
            "versions": {"stable_baselines3": __import__("stable_baselines3").__version__, "torch": torch.__version__,
@@ -656,7 +712,7 @@ def cmd_sb3(a: Args) -> int:
             if (folder / f"seed{seed}.json").exists():
                 print(f"sb3 {algo} seed {seed}: done, kept", flush=True)
                 continue
-            rec = train_sb3(algo, seed, s, folder)
+            rec = train_sb3(algo, seed, s, folder, a.env)
             print(f"sb3 {algo} seed {seed}: final {rec['evals'][-1]['mean']:.1f}, wall {rec['wall_s']:.0f} s, "
                   f"{rec['train_steps_per_s']:.0f} steps/s", flush=True)
     return 0
@@ -670,7 +726,7 @@ def cmd_engine(a: Args) -> int:
         if (out / "summary.json").exists():
             print(f"expectjax {algo}: done, kept", flush=True)
             continue
-        argv = engine_overrides(algo, a.seeds, str(out), s) + ["overwrite=true"]
+        argv = engine_overrides(algo, a.seeds, str(out), s, a.env) + ["overwrite=true"]
         print("python -m expectjax.run " + " ".join(argv), flush=True)
         t0 = time.time()
         subprocess.run([sys.executable, "-m", "expectjax.run", *argv], check=True,
@@ -721,7 +777,7 @@ def read_engine(root: Path, algo: str) -> Optional[Dict[str, Any]]:
     return {"folder": str(folder), "summary": summary, "curves": curves, "wall_s": wall, "final_source": final_source}
 
 
-def curves_table(root: Path, algo: str) -> Dict[str, Dict[str, Any]]:
+def curves_table(root: Path, algo: str, env: str = DEFAULT_ENV) -> Dict[str, Dict[str, Any]]:
     """{engine: {"steps": [...], "per_seed": {seed: [returns]}, "wall_s": .., "finished": ..}} as measured."""
     out: Dict[str, Dict[str, Any]] = {}
     sb = read_sb3(root, algo)
@@ -729,7 +785,7 @@ def curves_table(root: Path, algo: str) -> Dict[str, Dict[str, Any]]:
         steps = [e["step"] for e in sb[0]["evals"]]
         out["sb3"] = {"steps": steps, "per_seed": {r["seed"]: [e["mean"] for e in r["evals"]] for r in sb},
                       "wall_s": sum(r["wall_s"] for r in sb), "eval_wall_s": sum(r["eval_wall_s"] for r in sb),
-                      "simulator": "C MuJoCo (Gymnasium Hopper-v4)", "finished": True}
+                      "simulator": f"C MuJoCo (Gymnasium {gym_id(env)})", "finished": True}
     en = read_engine(root, algo)
     if en and en["curves"] and next(iter(en["curves"].values())):
         steps = [st for st, _ in next(iter(en["curves"].values()))]
@@ -797,8 +853,8 @@ def engine_actors(folder: Path) -> List[Dict[str, Any]]:
     return out
 
 
-def mjx_scores(weights: List[Dict[str, np.ndarray]], episodes: int, seed: int) -> np.ndarray:
-    """(P, episodes) returns of P MLP actors on MJX Hopper (the engine's env and defaults), all
+def mjx_scores(weights: List[Dict[str, np.ndarray]], episodes: int, seed: int, env: str = DEFAULT_ENV) -> np.ndarray:
+    """(P, episodes) returns of P MLP actors on MJX ``env`` (default hopper; the engine's env and defaults), all
     policies in one vmapped rollout (expectjax.evaluate's evaluator: deterministic actions,
     episodes end at termination or the 1000-step limit)."""
     import jax
@@ -808,7 +864,8 @@ def mjx_scores(weights: List[Dict[str, np.ndarray]], episodes: int, seed: int) -
     from expectjax import evaluate
     from expectjax.envs.registry import make_env
 
-    env = make_env(config_lib.make(env=ENGINE_ENV))
+    gym_id(env)
+    env = make_env(config_lib.make(env=env))
     n = len([k for k in weights[0] if k.startswith("W")])
 
     def act(w, obs, head):
@@ -816,7 +873,7 @@ def mjx_scores(weights: List[Dict[str, np.ndarray]], episodes: int, seed: int) -
         for i in range(n):
             h = h @ w[f"W{i}"] + w[f"b{i}"]
             h = jnp.maximum(h, 0.0) if i < n - 1 else jnp.tanh(h)
-        return h  # Hopper's control range is [-1, 1]
+        return h  # the control range of every env in ENVS is [-1, 1]
 
     ev = evaluate.make_evaluator(env, act)
     stacked = {k: jnp.stack([jnp.asarray(w[k]) for w in weights]) for k in weights[0]}
@@ -829,7 +886,7 @@ def mjx_scores(weights: List[Dict[str, np.ndarray]], episodes: int, seed: int) -
 def cmd_cross(a: Args) -> int:
     """The 2x2 table's cells: every final policy of both sides scored on C MuJoCo and on MJX.
 
-    C MuJoCo: ``expectjax.cross_engine.mujoco_returns`` (Gymnasium's Hopper-v4 started from the
+    C MuJoCo: ``expectjax.cross_engine.mujoco_returns`` (Gymnasium's ``<Env>-v4`` started from the
     engine's reset states of ``split(key(CROSS_SEED), episodes)``). MJX: :func:`mjx_scores`, every policy in one
     vmapped rollout from those same reset states (what ``cross_engine.mjx_returns`` computes for
     one policy, without its one compile per policy). Every policy plays the same episodes."""
@@ -862,12 +919,12 @@ def cmd_cross(a: Args) -> int:
     if "mujoco" in a.sims:
         for algo, tr, seed, w in todo["mujoco"]:
             # the engine's initial states written into C MuJoCo: the MJX episodes' starts
-            rets = np.asarray(cross_engine.mujoco_returns(mlp_actor_numpy(w), ENGINE_ENV, a.episodes, CROSS_SEED),
+            rets = np.asarray(cross_engine.mujoco_returns(mlp_actor_numpy(w), a.env, a.episodes, CROSS_SEED),
                               np.float64).tolist()
             rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mujoco", "scorer": scorer["mujoco"],
                          "mean": float(np.mean(rets)), "returns": rets})
     if "mjx" in a.sims and todo["mjx"]:  # all policies in one program (cross_engine.mjx_returns compiles one per policy)
-        for (algo, tr, seed, w), m in zip(todo["mjx"], mjx_scores([p[3] for p in todo["mjx"]], a.episodes, CROSS_SEED)):
+        for (algo, tr, seed, w), m in zip(todo["mjx"], mjx_scores([p[3] for p in todo["mjx"]], a.episodes, CROSS_SEED, a.env)):
             rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mjx", "scorer": scorer["mjx"],
                          "mean": float(m.mean()), "returns": m.tolist()})
     # merged into cross.json: a cell scored again replaces its old row
@@ -921,11 +978,12 @@ def cmd_report(a: Args) -> int:
     res.mkdir(parents=True, exist_ok=True)
     cpu = cpu_seconds(root / "cpu.log")
     summary: Dict[str, Any] = {"family": a.family, "table": a.table, "settings": settings_of(a),
-                               "residual_differences": list(FAMILIES[a.family].residual_differences),
+                               **({"env": a.env} if a.env != DEFAULT_ENV else {}),
+                               "residual_differences": residual_differences(a.family, a.env),
                                "methods": {}, "cpu_s": cpu}
     csv = ["method,engine,seed,step,return"]
     for algo in a.algos:
-        ct = curves_table(root, algo)
+        ct = curves_table(root, algo, a.env)
         if not ct:
             continue
         entry: Dict[str, Any] = {}
@@ -946,7 +1004,7 @@ def cmd_report(a: Args) -> int:
             cm, cse = plots.mean_se(mat, axis=0)
             fig_curves[f"{eng}, evaluated on {c['simulator'].split(' (')[0]} (n={mat.shape[0]})"] = (c["steps"], cm, cse)
         summary["methods"][algo] = entry
-        plots.learning_curves(fig_curves, title=f"Hopper, {algo}: mean +- SE over seeds",
+        plots.learning_curves(fig_curves, title=f"{ENVS[a.env][1]}, {algo}: mean +- SE over seeds",
                               ylabel="deterministic evaluation return", path=res / f"curves_{algo}.png")
     cross = root / "cross.json"
     md = report_tables(summary, json.loads(cross.read_text()) if cross.exists() else None)
@@ -1098,13 +1156,13 @@ def cmd_settings(a: Args) -> int:
     s = settings_of(a)
     print(json.dumps(s, indent=1))
     for algo in a.algos:
-        print(f"\n{algo} engine: python -m expectjax.run " + " ".join(engine_overrides(algo, a.seeds, "OUT", s)))
+        print(f"\n{algo} engine: python -m expectjax.run " + " ".join(engine_overrides(algo, a.seeds, "OUT", s, a.env)))
         noise = f"action_noise=NormalActionNoise(0, {s['expl_noise']}), " if FAMILIES[a.family].action_noise else ""
         kw = sb3_kwargs(algo, s)
         cls = FAMILIES[a.family].sb3_class
         if "critic_learning_rate" in kw:
             cls = f"td3_with_critic_rate({cls})"
-        print(f"{algo} sb3: {cls}('MlpPolicy', env, {noise}" + ", ".join(f"{k}={v!r}" for k, v in kw.items()) + ")")
+        print(f"{algo} sb3: {cls}('MlpPolicy', gymnasium.make({gym_id(a.env)!r}), {noise}" + ", ".join(f"{k}={v!r}" for k, v in kw.items()) + ")")
     return 0
 
 

@@ -242,6 +242,64 @@ def test_family_picks_its_methods_table_and_folder(tmp_path):
     assert s["methods"]["sac"]["expectjax_minus_sb3"]["bootstrap"]["diff"] == pytest.approx(0.0)
 
 
+def test_env_halfcheetah_translates_both_sides_and_its_folders(tmp_path, monkeypatch):
+    """env=halfcheetah: Gymnasium HalfCheetah-v4 on the SB3 side, the engine's halfcheetah env (its
+    record's gym id, so the two name the same model), its own results folders and run roots per
+    family; hopper (the default) keeps every name it had; an unknown env fails naming the accepted ones."""
+    from expectjax import config as config_lib
+    from expectjax.envs.records import record
+
+    for env in peer_sb3.ENVS:
+        assert record(env).gym_id == peer_sb3.gym_id(env)
+    a = peer_sb3.parse_args(["env=halfcheetah"])
+    assert (a.env, a.results, a.root) == ("halfcheetah", str(peer_sb3.REPO_ROOT / "experiments" / "results"
+                                                              / "peer_sb3_halfcheetah"), "runs/peer_runs_halfcheetah")
+    a = peer_sb3.parse_args(["env=halfcheetah", "family=sac"])
+    assert a.results.endswith("/experiments/results/peer_sb3_halfcheetah_sac") and a.root == "runs/peer_runs_halfcheetah_sac"
+    assert peer_sb3.parse_args(["env=halfcheetah", "table=paper"]).results.endswith("/peer_sb3_halfcheetah_paper")
+    a = peer_sb3.parse_args([])
+    assert (a.env, a.results, a.root) == ("hopper", str(peer_sb3.RESULTS), "runs/peer_runs")
+    assert peer_sb3.parse_args(["family=sac"]).results == str(peer_sb3.SAC_RESULTS)
+    for algo in ("td3", "sac"):
+        s = peer_sb3.family_of(algo).settings
+        c = config_lib.parse(peer_sb3.engine_overrides(algo, 8, "/tmp/x", s, "halfcheetah"))
+        assert (c.env, c.algo, c.seeds) == ("halfcheetah", algo, 8)
+        assert config_lib.parse(peer_sb3.engine_overrides(algo, 8, "/tmp/x", s)).env == "hopper"
+    # the physics line names the env's own solver caps
+    diff = peer_sb3.residual_differences("td3", "halfcheetah")
+    solver = record("halfcheetah").solver
+    assert f"halfcheetah default of {solver['solver_iterations']} solver and {solver['ls_iterations']}" in diff[0]
+    assert peer_sb3.residual_differences("sac") == list(peer_sb3.SAC_RESIDUAL_DIFFERENCES)
+    # the report's curves and summary say which env
+    _fake_results(tmp_path / "runs", {"td3": ([1000.0, 1200.0], [2000.0, 2400.0])})
+    res = tmp_path / "res"
+    assert peer_sb3.main(["report", "env=halfcheetah", f"root={tmp_path / 'runs'}", f"results={res}", "algos=td3"]) == 0
+    summ = json.loads((res / "summary.json").read_text())
+    assert summ["env"] == "halfcheetah" and summ["residual_differences"] == diff
+    assert summ["methods"]["td3"]["sb3"]["simulator"] == "C MuJoCo (Gymnasium HalfCheetah-v4)"
+    # the SB3 side makes and evaluates on HalfCheetah-v4 (a fake SB3 and torch from here on)
+    log = {"predict": []}
+    _fake_sb3(monkeypatch, log)
+    seen = []
+    monkeypatch.setattr(peer_sb3, "gym_eval", lambda policy, episodes, seed, gym_env: seen.append(gym_env) or [0.0])
+    import gymnasium
+
+    made = []
+    real_make = gymnasium.make
+    monkeypatch.setattr(gymnasium, "make", lambda name, **kw: made.append(name) or real_make("Hopper-v4"))
+    s = {**peer_sb3.SETTINGS, "steps": 400, "learning_starts": 100, "train_freq": 100, "gradient_steps": 2,
+         "eval_every": 200, "eval_episodes": 1}
+    rec = peer_sb3.train_sb3("td3", 0, s, tmp_path / "td3", "halfcheetah")
+    assert made == ["HalfCheetah-v4"] and set(seen) == {"HalfCheetah-v4"} and rec["env"] == "HalfCheetah-v4"
+    with pytest.raises(ValueError, match="unknown env 'walker'; accepted: hopper, halfcheetah"):
+        peer_sb3.gym_id("walker")
+
+
+def test_unknown_env_exits_2_naming_the_accepted_ones(capsys):
+    assert peer_sb3.main(["settings", "env=walker"]) == 2
+    assert "unknown env 'walker'; accepted: hopper, halfcheetah" in capsys.readouterr().err
+
+
 def test_report_compares_a_running_engine_at_the_last_common_step(tmp_path):
     _fake_results(tmp_path / "runs", {"td3": ([1000.0, 1200.0], [2000.0, 2400.0])})
     e = tmp_path / "runs" / "expectjax" / "td3"
@@ -654,7 +712,8 @@ def test_train_sb3_builds_learns_evaluates_and_saves(algo, tmp_path, monkeypatch
     _fake_sb3(monkeypatch, log)
     evals = []
 
-    def fake_gym_eval(policy, episodes, seed):
+    def fake_gym_eval(policy, episodes, seed, gym_env):
+        assert gym_env == "Hopper-v4"  # env's default
         policy(np.zeros((1, 11), np.float32))
         evals.append((episodes, seed, log["predict"][-1]))
         return [float(len(evals))] * episodes
@@ -695,7 +754,7 @@ def test_sb3_side_keeps_the_critics_own_rate(tmp_path, monkeypatch):
     actor at lr at every gradient step, and holds the rates between train() calls too."""
     log = {"predict": []}
     _fake_sb3(monkeypatch, log)
-    monkeypatch.setattr(peer_sb3, "gym_eval", lambda policy, episodes, seed: [0.0] * episodes)
+    monkeypatch.setattr(peer_sb3, "gym_eval", lambda policy, episodes, seed, gym_env: [0.0] * episodes)
     import stable_baselines3 as sb3
 
     s = {**peer_sb3.PAPER_SETTINGS, "steps": 600, "learning_starts": 150, "train_freq": 100, "gradient_steps": 4,
@@ -789,7 +848,8 @@ def test_cross_mjx_rows_are_each_policys_scores(tmp_path, monkeypatch):
         eng_w[r["seed"]] = peer_sb3.flax_actor_weights(jax.tree_util.tree_map(np.asarray, p))
         rf.params(r["index"], r["name"]).write_bytes(serialization.msgpack_serialize({"actor": p, "critic": {}, "head": 0}))
     score = lambda w, episodes: [float(w["W0"].sum() + w["b1"][0])] * episodes  # noqa: E731
-    monkeypatch.setattr(peer_sb3, "mjx_scores", lambda ws, episodes, seed: np.asarray([score(w, episodes) for w in ws]))
+    monkeypatch.setattr(peer_sb3, "mjx_scores",
+                        lambda ws, episodes, seed, env: np.asarray([score(w, episodes) for w in ws]))
     assert peer_sb3.main(["cross", f"root={tmp_path / 'runs'}", "algos=td3", "episodes=2", "sims=mjx"]) == 0
     rows = json.loads((tmp_path / "runs" / "cross.json").read_text())["rows"]
     assert sorted((r["trained_on"], r["seed"]) for r in rows) == [("expectjax", 5), ("expectjax", 6), ("sb3", 0), ("sb3", 1)]
