@@ -428,6 +428,7 @@ class Args:
     table: str = DEFAULT_TABLE  # budget (the family's table) | paper (td3 only: PAPER_SETTINGS)
     algos: List[str] = dataclasses.field(default_factory=list)  # empty: the family's methods
     seeds: int = 5
+    only_seeds: List[int] = dataclasses.field(default_factory=list)  # sb3: train only these of range(seeds) (one process per seed); empty: all
     root: Optional[str] = None  # where runs, curves and SB3 actors are written (outside git); None: the table's (env_root)
     results: Optional[str] = None  # None: the table's folder (RESULTS, SAC_RESULTS, PAPER_RESULTS; env_results)
     episodes: int = 10  # cross step: episodes per final policy per engine
@@ -472,6 +473,10 @@ def parse_args(argv: Sequence[str]) -> Args:
         raise ArgError(f"unknown sims {bad}; accepted: {', '.join(SIMS)}")
     if a.seeds < 1:
         raise ArgError(f"seeds must be >= 1; got {a.seeds}")
+    a.only_seeds = [int(x) for x in a.only_seeds]
+    bad = [x for x in a.only_seeds if not 0 <= x < a.seeds]
+    if bad:
+        raise ArgError(f"only_seeds {bad} outside range(seeds={a.seeds})")
     return a
 
 
@@ -706,7 +711,7 @@ def train_sb3(algo: str, seed: int, s: Dict[str, Any], folder: Path, env_name: s
 
 def cmd_sb3(a: Args) -> int:
     s = settings_of(a)
-    for seed in range(a.seeds):  # seed-major: every method has as many seeds at any time
+    for seed in a.only_seeds or range(a.seeds):  # seed-major: every method has as many seeds at any time
         for algo in a.algos:
             folder = Path(a.root) / "sb3" / algo
             if (folder / f"seed{seed}.json").exists():

@@ -300,6 +300,22 @@ def test_unknown_env_exits_2_naming_the_accepted_ones(capsys):
     assert "unknown env 'walker'; accepted: hopper, halfcheetah" in capsys.readouterr().err
 
 
+def test_only_seeds_trains_those_seeds_in_range(tmp_path, monkeypatch, capsys):
+    """sb3 only_seeds=k (one process per seed): those seeds of range(seeds), in that order; a seed
+    outside range(seeds) exits 2."""
+    done = []
+
+    def fake_train(algo, seed, s, folder, env):
+        done.append((algo, seed, env))
+        return {"evals": [{"mean": 1.0}], "wall_s": 1.0, "train_steps_per_s": 1.0}
+
+    monkeypatch.setattr(peer_sb3, "train_sb3", fake_train)
+    assert peer_sb3.main(["sb3", "env=halfcheetah", "algos=td3", "seeds=8", "only_seeds=[5,2]", f"root={tmp_path}"]) == 0
+    assert done == [("td3", 5, "halfcheetah"), ("td3", 2, "halfcheetah")]
+    assert peer_sb3.main(["sb3", "seeds=8", "only_seeds=8", f"root={tmp_path}"]) == 2
+    assert "only_seeds [8] outside range(seeds=8)" in capsys.readouterr().err
+
+
 def test_report_compares_a_running_engine_at_the_last_common_step(tmp_path):
     _fake_results(tmp_path / "runs", {"td3": ([1000.0, 1200.0], [2000.0, 2400.0])})
     e = tmp_path / "runs" / "expectjax" / "td3"
