@@ -100,9 +100,11 @@ SIMS = ("mujoco", "mjx")  # C MuJoCo (Gymnasium), MJX
 CROSS_SEED = 20_000  # the cross step's episodes: reset keys split(key(CROSS_SEED), episodes), the same for every policy
 GYM_ENV = "Hopper-v4"  # env=hopper's (the default); ENVS has every env's
 ENGINE_ENV = "hopper"
-# env=NAME: the engine's env name -> its Gymnasium id (the SB3 side) and title. Both have the action
-# box [-1, 1] (the XML's ctrlrange), so an actor's tanh output is the action on either simulator.
-ENVS: Dict[str, tuple] = {"hopper": ("Hopper-v4", "Hopper"), "halfcheetah": ("HalfCheetah-v4", "HalfCheetah")}
+# env=NAME: the engine's env name -> its Gymnasium id (the SB3 side), title and reset law (both
+# sides'). Both have the action box [-1, 1] (the XML's ctrlrange), so an actor's tanh output is the
+# action on either simulator.
+ENVS: Dict[str, tuple] = {"hopper": ("Hopper-v4", "Hopper", "U(+-0.005)"),
+                          "halfcheetah": ("HalfCheetah-v4", "HalfCheetah", "qpos + U(+-0.1), qvel + N(0, 0.1^2)")}
 DEFAULT_ENV = "hopper"
 
 
@@ -206,7 +208,7 @@ _COMMON_DIFFERENCES = (
 
 def residual_differences(family: str, env: str = DEFAULT_ENV) -> List[str]:
     """The family's ``residual_differences`` for ``env``: the physics line names that env's solver
-    caps (``expectjax.envs.records``) and the other lines its name."""
+    caps (``expectjax.envs.records``), the random-streams line its reset law (``ENVS``)."""
     from expectjax.envs.records import record
 
     lines = list(FAMILIES[family].residual_differences)
@@ -214,7 +216,8 @@ def residual_differences(family: str, env: str = DEFAULT_ENV) -> List[str]:
         return lines
     solver = record(env).solver
     caps = f"{env} default of {solver['solver_iterations']} solver and {solver['ls_iterations']}"
-    return [x.replace("hopper default of 8 solver and 8", caps) for x in lines]
+    law = f"same {ENVS[env][2]} law"
+    return [x.replace("hopper default of 8 solver and 8", caps).replace("same U(+-0.005) law", law) for x in lines]
 
 RESIDUAL_DIFFERENCES = (
     *_COMMON_DIFFERENCES,

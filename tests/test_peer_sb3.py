@@ -269,6 +269,8 @@ def test_env_halfcheetah_translates_both_sides_and_its_folders(tmp_path, monkeyp
     diff = peer_sb3.residual_differences("td3", "halfcheetah")
     solver = record("halfcheetah").solver
     assert f"halfcheetah default of {solver['solver_iterations']} solver and {solver['ls_iterations']}" in diff[0]
+    assert sum("same qpos + U(+-0.1), qvel + N(0, 0.1^2) law" in x for x in diff) == 1
+    assert not any("0.005" in x or "hopper" in x for x in diff)
     assert peer_sb3.residual_differences("sac") == list(peer_sb3.SAC_RESIDUAL_DIFFERENCES)
     # the report's curves and summary say which env
     _fake_results(tmp_path / "runs", {"td3": ([1000.0, 1200.0], [2000.0, 2400.0])})
