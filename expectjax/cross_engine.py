@@ -63,7 +63,7 @@ __all__ = [
 def _mjx_evaluator(policy: Callable, env, max_steps: int):
     """The MJX evaluator of a policy function on an env (one per policy object, env object and
     cap, so repeated calls reuse its compiled chunk program)."""
-    from expectjax.evaluate import make_evaluator
+    from expectjax.evaluation.core import make_evaluator
 
     scale_action = action_scaler(env.sys.actuator_ctrlrange)
 
@@ -103,7 +103,7 @@ def mujoco_returns(policy: Callable, env, episodes: int, seed: int, omega=None, 
 def mjx_grid_returns(policy: Callable, env, omegas, episodes: int, seed: int, max_steps: int = 1000, *,
                      chunk: Optional[int] = None, progress: bool = False) -> np.ndarray:
     """:func:`mjx_returns` at every point of ``omegas (K, D)``: ``(K, episodes)`` float32."""
-    from expectjax.evaluate import run_slots
+    from expectjax.evaluation.runner import run_slots
 
     env = _mjx_env(env)
     ev = _mjx_evaluator(policy, env, int(max_steps))

@@ -391,3 +391,24 @@ def test_compare_engines_puts_both_engines_side_by_side():
     assert r1["nominal"]["difference"] == -1.0 and r1["per_point_mean"]["difference"] == [0.0, -2.0]
     assert r1["head"] == {"mjx": 1, "mujoco": 2} and "episodes" not in r1["nominal"] and "grid_episodes" not in r1
     assert out["physics"] == {"mjx": "mjx f32", "mujoco": "c f64"} and out["eval"]["episode_length"] == 5
+
+
+def test_the_shell_reexports_the_core_and_the_runner():
+    """expectjax.evaluate (the shell) hands out the pure core's and the runner's own objects, so
+    ``from expectjax.evaluate import X`` and the new homes are one thing."""
+    from expectjax.evaluation import core, runner
+
+    for name in core.__all__:
+        if name not in ("set_dim", "json_float"):
+            assert getattr(evaluate, name) is getattr(core, name), name
+    for name in runner.__all__:
+        assert getattr(evaluate, name) is getattr(runner, name), name
+
+
+def test_which_runs_choose_among_heads():
+    """The one per-family question (auto_eval= applies): AutoExpectRL's runs, with one head per
+    arm, even a single one; every other algorithm's runs have one policy."""
+    assert evaluate.bandit_heads(config_lib.make(env="pointmass", algo="auto")) == 4
+    assert evaluate.bandit_heads(config_lib.make(env="pointmass", algo="auto", arms=[0.3])) == 1
+    for kw in (dict(algo="td3"), dict(algo="td3_single"), dict(algo="expectrl", alpha=[0.3]), dict(algo="sac")):
+        assert evaluate.bandit_heads(config_lib.make(env="pointmass", **kw)) is None

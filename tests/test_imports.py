@@ -141,3 +141,23 @@ def test_parsing_a_config_starts_no_backend_and_imports_no_mjx():
                          timeout=120)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.strip() == "False []", res.stdout
+
+
+def test_the_evaluation_core_stays_pure():
+    """expectjax.evaluation.core (the pure evaluator: jax only, no I/O) reaches none of the
+    package's file, run-folder or engine-dispatch modules, and imports no file, process or clock
+    module of the standard library itself."""
+    g = import_graph()
+    reached, todo = set(), ["expectjax.evaluation.core"]
+    while todo:
+        for v in g.get(todo.pop(), ()):
+            if v not in reached:
+                reached.add(v)
+                todo.append(v)
+    shell = {"expectjax.io", "expectjax.layout", "expectjax.checkpoint", "expectjax.compile_cache", "expectjax.mujoco_c",
+             "expectjax.evaluate", "expectjax.evaluation.runner", "expectjax.run", "expectjax.train", "expectjax.config"}
+    assert not reached & shell, sorted(reached & shell)
+    tree = ast.parse((ROOT / PKG / "evaluation" / "core.py").read_text())
+    names = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    names |= {(n.module or "").split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    assert not names & {"os", "io", "sys", "json", "csv", "pathlib", "time", "shutil", "subprocess", "tqdm"}, names
