@@ -265,15 +265,21 @@ def auto_head_rows(evals: dict, envs: Sequence[str], metrics: Sequence[str]):
 
 
 
-def seed_values(ev: dict, metric: str, alpha: Optional[float] = None) -> np.ndarray:
-    """One value per training seed (runs of ``alpha`` only, when given)."""
+def run_values(runs: Sequence[dict], value, alpha: Optional[float] = None) -> np.ndarray:
+    """``value(row)`` of every run row (None: NaN), of the rows of ``alpha`` only when given: the
+    values over seeds that :func:`stat` summarises (eval.json's rows, a campaign cell's)."""
     out = []
-    for r in ev["runs"]:
+    for r in runs:
         if alpha is not None and (r["alpha"] is None or abs(r["alpha"] - alpha) > 1e-9):
             continue
-        v = r["nominal"]["mean"] if metric == "nominal" else r[metric]
+        v = value(r)
         out.append(np.nan if v is None else v)
     return np.asarray(out, np.float64)
+
+
+def seed_values(ev: dict, metric: str, alpha: Optional[float] = None) -> np.ndarray:
+    """One value per training seed (runs of ``alpha`` only, when given)."""
+    return run_values(ev["runs"], lambda r: r["nominal"]["mean"] if metric == "nominal" else r[metric], alpha)
 
 
 def alphas_of(ev: dict) -> list[float]:
@@ -283,6 +289,13 @@ def alphas_of(ev: dict) -> list[float]:
 def stat(values) -> dict:
     m, se = plots.mean_se(values)
     return {"mean": float(m), "se": float(se), "n": int(np.sum(np.isfinite(values)))}
+
+
+def best_alpha(per_alpha: dict) -> Optional[float]:
+    """The alpha whose :func:`stat` (``{alpha: stat}``) has the highest finite mean over seeds
+    (ties: the first); None when no mean is finite."""
+    finite = {a: s for a, s in per_alpha.items() if np.isfinite(s["mean"])}
+    return max(finite, key=lambda a: finite[a]["mean"]) if finite else None
 
 
 # ----------------------------------------------------------------------------- two-sample power and equivalence
@@ -384,10 +397,9 @@ def aggregate(ev: dict, metrics: Sequence[str], sweep: bool) -> dict:
     per_alpha = {a: {k: stat(seed_values(ev, k, a)) for k in metrics} for a in alphas_of(ev)}
     cells = {}
     for k in metrics:
-        finite = {a: v[k] for a, v in per_alpha.items() if np.isfinite(v[k]["mean"])}
-        if finite:
-            best = max(finite, key=lambda a: finite[a]["mean"])
-            cells[k] = {**finite[best], "alpha": best}
+        best = best_alpha({a: v[k] for a, v in per_alpha.items()})
+        if best is not None:
+            cells[k] = {**per_alpha[best][k], "alpha": best}
         else:
             cells[k] = {"mean": float("nan"), "se": float("nan"), "n": 0, "alpha": None}
     return {"cells": cells, "per_alpha": {f"{a:g}": v for a, v in per_alpha.items()}}

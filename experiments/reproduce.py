@@ -40,12 +40,16 @@ episodes=, grid=, eval_every=, out=, work=, max_minutes=, max_cells= (at most th
 trained or resumed in this invocation), reeval= (evaluate finished cells again from their
 training folders, e.g. after an evaluator change), progress=, dry_run= (print the cells and
 their commands) and run.KEY=VALUE trainer overrides (part of the cells' settings).
+
+This script is the command line, the budgets and the runner; the cells and their settings
+checks are ``campaign_cells.py``, the report (its statistics through ``common.py``) is
+``campaign_report.py`` and its figures ``campaign_figures.py``, all beside it (their names are
+importable from here too).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import shutil
 import signal
@@ -53,14 +57,42 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, List, Optional
-
-import numpy as np
+from typing import List, Optional
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from experiments import common  # noqa: E402
 from experiments import paper_numbers as paper  # noqa: E402
+from experiments.campaign_cells import (  # noqa: E402,F401  (also reproduce.Cell, ...: the names this script always had)
+    METHODS,
+    PER_ENV,
+    SHARED,
+    Cell,
+    DerivedCell,
+    cell_from_settings,
+    cell_order,
+    check_settings,
+    finished_cells,
+    read_json,
+    report_cells,
+)
+from experiments.campaign_figures import make_figures  # noqa: E402,F401
+from experiments.campaign_report import (  # noqa: E402,F401
+    bias_section,
+    bias_values,
+    cell_stats,
+    derived_single,
+    load_cell,
+    numenvs_section,
+    orderings,
+    paper_verdict,
+    report_name,
+    reporting_rules,
+    rules_section,
+    values,
+    verdict,
+    write_report,
+)
 
 STOPPED_EXIT = 75  # as expectjax.run's: stopped on request, resumable
 TABLES = ("1", "2", "numenvs")
@@ -72,13 +104,6 @@ BUDGETS = ("reduced", "full", "cpu")
 #: slots run ~14x faster per run than one (1,409 vs 98 env steps/s). At 1M+ steps the early lag
 #: is a small part of the budget; the GPU comparison at 1M steps decides.
 DEFAULT_NUM_ENVS = 100
-
-METHODS = {  # key -> (label, algo)
-    "td3": ("TD3 twin critic", "td3"),
-    "td3_single": ("TD3 1 critic", "td3_single"),
-    "expectrl": ("ExpectRL", "expectrl"),
-    "auto": ("AutoExpectRL", "auto"),
-}
 
 
 @dataclasses.dataclass
@@ -141,86 +166,6 @@ def budget_of(table: str, budget: str) -> Budget:
 
 
 # -------------------------------------------------------------------------------- cells
-@dataclasses.dataclass(frozen=True)
-class Cell:
-    table: str
-    env: str
-    method: str
-    algo: str
-    alphas: tuple  # () unless expectrl
-    seeds: int
-    steps: int
-    num_envs: int
-    episodes: int
-    grid: int
-    nominal_only: bool
-    eval_every: int
-    run_args: tuple
-    suffix: str = ""  # table=numenvs: "_ne<N>"
-
-    @property
-    def id(self) -> str:
-        return f"{self.env}/{self.method}{self.suffix}"
-
-    @property
-    def label(self) -> str:
-        lab = METHODS[self.method][0]
-        if self.suffix:
-            lab += f" num_envs={self.num_envs}"
-        return lab
-
-    def settings(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["alphas"] = list(self.alphas)
-        d["run_args"] = list(self.run_args)
-        return d
-
-    def argv(self, folder: Path, progress: bool) -> list[str]:
-        a = [f"env={self.env}", f"algo={self.algo}", f"seeds={self.seeds}", f"steps={self.steps}",
-             f"num_envs={self.num_envs}", "eval=true", f"eval_episodes={self.episodes}", f"eval_grid={self.grid}",
-             f"eval_every={self.eval_every}", "tensorboard=false", f"progress={str(progress).lower()}"]
-        if self.alphas:
-            a.append("alpha=" + ",".join(f"{x:g}" for x in self.alphas))
-        return a + list(self.run_args) + [f"out={folder}", "overwrite=true"]
-
-
-@dataclasses.dataclass(frozen=True)
-class DerivedCell(Cell):
-    """Table 1's TD3-one-critic row read from an ExpectRL cell's alpha = 0.5 runs: at alpha 1/2
-    the expectile loss is half the squared error, and Adam's step is invariant to a constant
-    factor of the loss (up to its epsilon), so those runs train TD3 with one critic in the same
-    program as the sweep. Not trained on its own; shown only when the campaign has no
-    td3_single cell of that env."""
-
-    source: str = ""  # the ExpectRL cell's id
-
-    @property
-    def label(self) -> str:
-        return "TD3 1 critic (ExpectRL α = 0.5)"
-
-
-def derived_single(table: str, env_cells: dict, loaded: dict) -> tuple[dict, dict]:
-    """Table 1: with no td3_single cell for the env, an ExpectRL cell whose sweep holds 0.5 gives
-    that row (``DerivedCell``), and its own view keeps the alphas below 0.5 (the paper's "best
-    alpha" is a pessimistic one). Returns new (env_cells, loaded); the inputs are not changed."""
-    ex = next((c for c in env_cells.values() if c.method == "expectrl" and not c.suffix), None)
-    if table != "1" or ex is None or any(c.method == "td3_single" for c in env_cells.values()):
-        return env_cells, loaded
-    if not any(abs(a - 0.5) < 1e-9 for a in ex.alphas):
-        return env_cells, loaded
-    half = lambda r: r["alpha"] is not None and abs(r["alpha"] - 0.5) < 1e-9  # noqa: E731
-    d = DerivedCell(**{**dataclasses.asdict(ex), "method": "td3_single", "alphas": (0.5,)}, source=ex.id)
-    cells, loaded = dict(env_cells), dict(loaded)
-    cells[d.id] = d
-    src = loaded.get(ex.id)
-    if src is None:
-        loaded[d.id] = None
-    else:
-        loaded[d.id] = {**src, "runs": [{**r, "alpha": None} for r in src["runs"] if half(r)], "evals": []}
-        loaded[ex.id] = {**src, "runs": [r for r in src["runs"] if not half(r)]}
-    return cells, loaded
-
-
 def make_cells(args: Args, extra: list[str]) -> tuple[Budget, list[Cell]]:
     if args.table not in TABLES:
         raise common.ArgError(f"table={args.table!r} is not known; accepted: {', '.join(TABLES)}")
@@ -270,77 +215,6 @@ def make_cells(args: Args, extra: list[str]) -> tuple[Budget, list[Cell]]:
                                   episodes=episodes, grid=args.grid, nominal_only=nominal_only, eval_every=eval_every,
                                   run_args=run_args, suffix=f"_ne{n}" if args.table == "numenvs" else ""))
     return b, cells
-
-
-#: settings every cell of one table in one ``out=`` shares (one report, one budget line); steps
-#: and eval_every per env (PER_ENV); num_envs except in table=numenvs, whose cells differ by it
-SHARED = ("seeds", "num_envs", "episodes", "grid", "nominal_only", "run_args")
-PER_ENV = ("steps", "eval_every")
-
-
-def cell_from_settings(settings: dict) -> Optional[Cell]:
-    """The Cell a finished cell.json's "settings" describe; None for one this version cannot
-    rebuild (a field missing, an unknown method)."""
-    names = {f.name for f in dataclasses.fields(Cell)}
-    if settings.get("method") not in METHODS:
-        return None
-    try:
-        return Cell(**{**{k: v for k, v in settings.items() if k in names},
-                       "alphas": tuple(settings["alphas"]), "run_args": tuple(settings["run_args"])})
-    except (KeyError, TypeError):
-        return None
-
-
-def finished_cells(out: Path, table: str) -> list[Cell]:
-    """The finished cells of ``table`` in ``out`` (``cells/<env>/<method>/cell.json``), rebuilt
-    from their settings; a folder whose settings name another cell (a copy, a ``.tmp`` one
-    being written) is left out."""
-    found = []
-    for p in sorted((out / "cells").glob("*/*/cell.json")):
-        c = cell_from_settings((_read_json(p) or {}).get("settings") or {})
-        if c is not None and c.table == table and c.id == f"{p.parent.parent.name}/{p.parent.name}":
-            found.append(c)
-    return found
-
-
-def cell_order(table: str):
-    """Sort key of a report's cells: env (the paper's table order, the toy last), then METHODS
-    order, then num_envs: the same whichever invocation writes the report."""
-    envs = list(paper.TABLE2 if table == "2" else paper.TABLE1) + [common.TOY_ENV]
-    methods = list(METHODS)
-    return lambda c: (envs.index(c.env) if c.env in envs else len(envs), c.env, methods.index(c.method), c.num_envs)
-
-
-def report_cells(out: Path, table: str, cells: list[Cell]) -> list[Cell]:
-    """The invocation's cells and every other finished cell of ``table`` in ``out``, in
-    ``cell_order``."""
-    ids = {c.id for c in cells}
-    return sorted(list(cells) + [c for c in finished_cells(out, table) if c.id not in ids], key=cell_order(table))
-
-
-def check_settings(out: Path, table: str, cells: list[Cell]) -> None:
-    """Refuses (ArgError) an invocation whose cells' settings differ from those finished in
-    ``out``: the same cell's, or what a table's cells share (SHARED, PER_ENV) with the other
-    finished cells of the table."""
-    for c in cells:
-        got = _read_json(out / "cells" / c.id / "cell.json")
-        if got is not None and got["settings"] != c.settings():
-            diff = sorted(k for k in c.settings() if got["settings"].get(k) != c.settings()[k])
-            raise common.ArgError(f"{out / 'cells' / c.id} holds a finished cell with other settings ({', '.join(diff)}); "
-                                  "use another out= (and work=) for another budget")
-    ids = {c.id for c in cells}
-    shared = tuple(k for k in SHARED if not (table == "numenvs" and k == "num_envs"))
-    by_env = {c.env: c for c in cells}
-    for f in finished_cells(out, table):
-        if f.id in ids:
-            continue
-        mine = by_env.get(f.env)
-        diff = [k for k in shared if getattr(f, k) != getattr(cells[0], k)]
-        diff += [k for k in PER_ENV if mine is not None and getattr(f, k) != getattr(mine, k)]
-        if diff:
-            raise common.ArgError(f"{out / 'cells' / f.id} holds a finished cell of table={table} with other settings "
-                                  f"({', '.join(diff)}); the table of one out= holds one campaign: use another out= "
-                                  "(and work=) for other settings")
 
 
 # ------------------------------------------------------------------------- the runner
@@ -394,10 +268,6 @@ def run_child(cmd: list[str], deadline: Optional[float]) -> int:
         Stop.child = None
 
 
-def _read_json(p: Path):
-    return json.loads(p.read_text()) if p.is_file() else None
-
-
 def _has_bias(ev: Optional[dict]) -> bool:
     return bool(ev) and all(r.get("value_bias") for r in ev.get("runs", []))
 
@@ -406,7 +276,7 @@ def train_cell(cell: Cell, wdir: Path, deadline: Optional[float], progress: bool
     """Trains (or resumes) the cell's program in ``wdir``: "trained", "stopped" or "failed"."""
     marker = wdir.with_name(wdir.name + ".cell.json")  # beside the run folder (expectjax.run owns its inside)
     rf = common.RunFolder(wdir)
-    same = _read_json(marker) == cell.settings()
+    same = read_json(marker) == cell.settings()
     if same and rf.summary.is_file():
         return "trained"
     ckpts = rf.checkpoints
@@ -436,7 +306,7 @@ def train_cell(cell: Cell, wdir: Path, deadline: Optional[float], progress: bool
 def evaluate_cell(cell: Cell, wdir: Path, deadline: Optional[float], progress: bool, force: bool = False) -> str:
     """eval.json with the diagnostic in ``wdir`` (the trainer's eval=true wrote it unless it was
     stopped during evaluation, or ``force``): "evaluated", "stopped" or "failed"."""
-    if not force and _has_bias(_read_json(common.RunFolder(wdir).eval_json)):
+    if not force and _has_bias(read_json(common.RunFolder(wdir).eval_json)):
         return "evaluated"
     if Stop.requested or (deadline is not None and time.time() > deadline):
         return "stopped"
@@ -446,7 +316,7 @@ def evaluate_cell(cell: Cell, wdir: Path, deadline: Optional[float], progress: b
     rc = run_child(cmd, deadline)
     if rc != 0:
         return "stopped" if Stop.requested or (deadline is not None and time.time() > deadline) else "failed"
-    return "evaluated" if _has_bias(_read_json(common.RunFolder(wdir).eval_json)) else "failed"
+    return "evaluated" if _has_bias(read_json(common.RunFolder(wdir).eval_json)) else "failed"
 
 
 def curve_csv(metrics: list[dict]) -> str:
@@ -470,8 +340,8 @@ def curve_csv(metrics: list[dict]) -> str:
 def collect_cell(cell: Cell, wdir: Path, rdir: Path, wall: dict) -> None:
     """The cell's small files into ``rdir``, atomically (written aside, then renamed)."""
     rf = common.RunFolder(wdir)
-    ev = _read_json(rf.eval_json)
-    summary = _read_json(rf.summary) or {}
+    ev = read_json(rf.eval_json)
+    summary = read_json(rf.summary) or {}
     tmp = rdir.with_name(rdir.name + ".tmp")
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -569,404 +439,14 @@ def run_campaign(args: Args, extra: list[str]) -> int:
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
-    report = write_report(args, budget, report_cells(out, args.table, cells), status)
+    report = write_report(args, budget, report_cells(out, args.table, cells), status,
+                          default_num_envs=DEFAULT_NUM_ENVS)
     print(report)
     n_done = sum(v == "done" for v in status.values())
     common.log(f"{n_done}/{len(cells)} cells done in {time.time() - t0:.0f} s; wrote {out / (report_name(args) + '.md')}")
     if any(v == "failed" for v in status.values()):
         return 1
     return 0 if n_done == len(cells) else STOPPED_EXIT
-
-
-# ---------------------------------------------------------------------------- the report
-def report_name(args: Args) -> str:
-    return f"table{args.table}_{args.budget}" if args.table != "numenvs" else f"numenvs_{args.budget}"
-
-
-def load_cell(out: Path, c: Cell) -> Optional[dict]:
-    d = _read_json(out / "cells" / c.id / "cell.json")
-    if d is None:
-        return None
-    d["eval"] = _read_json(out / "cells" / c.id / "eval.json")
-    d["evals"] = [json.loads(x) for x in (out / "cells" / c.id / "evals.jsonl").read_text().splitlines() if x.strip()] \
-        if (out / "cells" / c.id / "evals.jsonl").is_file() else []
-    return d
-
-
-def values(cell: dict, metric: str, alpha: Optional[float] = None) -> np.ndarray:
-    vals = []
-    for r in cell["runs"]:
-        if alpha is not None and (r["alpha"] is None or abs(r["alpha"] - alpha) > 1e-9):
-            continue
-        v = r[metric]
-        vals.append(np.nan if v is None else v)
-    return np.asarray(vals, np.float64)
-
-
-def bias_values(cell: dict, key: str, alpha: Optional[float] = None) -> np.ndarray:
-    vals = []
-    for r in cell["runs"]:
-        if alpha is not None and (r["alpha"] is None or abs(r["alpha"] - alpha) > 1e-9):
-            continue
-        vb = r.get("value_bias") or {}
-        v = vb.get(key)
-        vals.append(np.nan if v is None else v)
-    return np.asarray(vals, np.float64)
-
-
-def cell_stats(cell: dict, metric: str) -> dict:
-    """{"all": stat over runs} plus, for a sweep, {alpha: stat} and "best": (alpha, stat)."""
-    alphas = sorted({r["alpha"] for r in cell["runs"] if r["alpha"] is not None})
-    if not alphas:
-        return {"all": common.stat(values(cell, metric))}
-    per = {a: common.stat(values(cell, metric, a)) for a in alphas}
-    finite = {a: s for a, s in per.items() if np.isfinite(s["mean"])}
-    best = max(finite, key=lambda a: finite[a]["mean"]) if finite else None
-    return {"per_alpha": per, "best": (best, per[best] if best is not None else None),
-            "all": per[best] if best is not None else common.stat([np.nan])}
-
-
-def verdict(a: Optional[dict], b: Optional[dict], strict: bool) -> dict:
-    """Whether a > b (strict) or a >= b, on the means, with the difference's standard error."""
-    if a is None or b is None or not (np.isfinite(a["mean"]) and np.isfinite(b["mean"])):
-        return {"holds": None, "text": "pending"}
-    d = a["mean"] - b["mean"]
-    se = float(np.hypot(a["se"], b["se"]))
-    holds = bool(d > 0 if strict else d >= 0)
-    clear = se > 0 and abs(d) > 2 * se
-    return {"holds": holds, "diff": d, "se": se,
-            "text": ("yes" if holds else "no") + (" (beyond 2 SE)" if clear else " (within 2 SE)")}
-
-
-def paper_verdict(a, b, strict: bool) -> str:
-    if a is None or b is None:
-        return "-"
-    return "yes" if (a[0] > b[0] if strict else a[0] >= b[0]) else "no"
-
-
-def write_report(args: Args, budget: Budget, cells: list[Cell], status: dict) -> str:
-    """Writes ``<table>.md`` / ``.json`` and ``figures/`` of ``cells`` (run_campaign passes
-    ``report_cells``: the invocation's and the other finished ones in out=) and returns the text."""
-    out = Path(args.out)
-    loaded = {c.id: load_cell(out, c) for c in cells}
-    envs = list(dict.fromkeys(c.env for c in cells))
-    order = cell_order(args.table)
-    md = [f"# Reproduction campaign: {report_name(args)} ({budget.label})", ""]
-    c0 = cells[0]
-    md += [f"Budget: {c0.steps:,} env steps per run, {c0.seeds} seeds, num_envs={c0.num_envs if args.table != 'numenvs' else args.num_envs_list}, "
-           f"{c0.episodes} deterministic evaluation episodes" + ("" if c0.nominal_only else f" per point of the {c0.grid}-point grid")
-           + f"; ExpectRL alphas {_alphas_text(cells, args.alphas or budget.alphas)}"
-           + (f"; trainer overrides: {' '.join(c0.run_args)}" if c0.run_args else "") + ".",
-           "Ours: mean ± standard error over seeds (returns in the paper's units, x 10^3 for the MuJoCo envs); "
-           "the paper's cell (3M steps / the protocol's budget, 10 seeds) beside it. "
-           "ExpectRL best = the alpha with the highest mean over the same seeds (a selection that flatters it). "
-           + ("**Provisional**: a CPU budget far below the paper's; it shows whether the ordering starts to appear, "
-              "nothing more." if args.budget == "cpu" else
-              "**Reduced budget**: not comparable with the paper's numbers, only their orderings." if args.budget != "full" else ""),
-           ""]
-    result: dict[str, Any] = {"table": args.table, "budget": args.budget, "label": budget.label,
-                              "cells": {c.id: {"status": status.get(c.id, "done" if loaded[c.id] else "not started"),
-                                               "settings": c.settings()} for c in cells}, "envs": {}}
-    metric_cols = [("nominal", "")] if args.table != "2" else [("average", "mean"), ("worst", "worst")]
-    figures = []
-    for env in envs:
-        unit = paper.scale(env)
-        env_cells, env_loaded = derived_single(args.table, {c.id: c for c in cells if c.env == env}, loaded)
-        env_cells = dict(sorted(env_cells.items(), key=lambda kv: order(kv[1])))  # a derived row in METHODS order
-        stats: dict[str, dict] = {}
-        for cid, c in env_cells.items():
-            if env_loaded[cid] is not None:
-                stats[c.method + c.suffix] = {m: cell_stats(env_loaded[cid], m) for m, _ in metric_cols}
-        result["envs"][env] = {"stats": _jsonable(stats)}
-        pcells = (paper.TABLE2 if args.table == "2" else paper.TABLE1).get(env, {})
-        md += [f"## {paper.PAPER_ROW.get(env, env)} ({env})", ""]
-        header = ["method", "cell"] + [f"ours {m}" for m, _ in metric_cols] + [f"paper {m}" for m, _ in metric_cols]
-        rows = []
-        for cid, c in env_cells.items():
-            key = c.method + c.suffix
-            st = stats.get(key)
-            state = status.get(getattr(c, "source", cid)) or ("done" if env_loaded[cid] else "not started")
-            pc = pcells.get(c.method)
-            prow = []
-            for m, pk in metric_cols:
-                p = pc.get(pk) if isinstance(pc, dict) else pc
-                prow.append(common.fmt_paper(p))
-            if st is None:
-                rows.append([c.label, state] + ["-"] * len(metric_cols) + prow)
-                continue
-            ours = []
-            for m, _ in metric_cols:
-                s = st[m]
-                txt = common.fmt(s["all"]["mean"], s["all"]["se"], unit, s["all"]["n"])
-                if "best" in s and s["best"][0] is not None and len(s["per_alpha"]) > 1:
-                    txt += f" (best α={s['best'][0]:g})"
-                elif "best" in s and s["best"][0] is not None:
-                    txt += f" (α={s['best'][0]:g})"
-                ours.append(txt)
-            rows.append([c.label, state] + ours + prow)
-            for m, _ in metric_cols[:1]:
-                if "per_alpha" in st[m] and len(st[m]["per_alpha"]) > 1:
-                    for a, s in st[m]["per_alpha"].items():
-                        rows.append([f"  ExpectRL α={a:g}", ""] + [common.fmt(st[mm]["per_alpha"][a]["mean"], st[mm]["per_alpha"][a]["se"], unit, st[mm]["per_alpha"][a]["n"]) for mm, _ in metric_cols] + ["-"] * len(metric_cols))
-        md += [common.md_table(header, rows), ""]
-        claims = orderings(args.table, stats, pcells, {c.method + c.suffix for c in env_cells.values()})
-        result["envs"][env]["orderings"] = claims
-        if claims:
-            md += ["Orderings the paper claims:", ""]
-            md += [common.md_table(["claim", "ours", "Δ ± SE (ours)", "paper's cells"],
-                                   [[k, v["text"], _fmt_diff(v, unit), v["paper"]] for k, v in claims.items()]), ""]
-        md += bias_section(env_cells, env_loaded, unit)
-        md += rules_section(env_cells, env_loaded, unit)
-        figures += make_figures(args, env, env_cells, env_loaded, stats, pcells, out / "figures")
-    if args.table == "numenvs":
-        md += numenvs_section(cells, loaded)
-    md += ["## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in figures] + [""]
-    md += ["## Cells", "", common.md_table(["cell", "status", "train s", "env steps/s total", "device", "finished"],
-                                            [[c.id, status.get(c.id) or ("done" if loaded[c.id] else "not started"),
-                                              _g(loaded[c.id], "train_wall_s"), _g(loaded[c.id], "env_steps_per_s_total"),
-                                              _g(loaded[c.id], "device"), _g(loaded[c.id], "finished")] for c in cells]), ""]
-    text = "\n".join(md) + "\n"
-    result["figures"] = [str(p) for p in figures]
-    common.write_text_atomic(out / f"{report_name(args)}.md", text)
-    common.write_json_atomic(out / f"{report_name(args)}.json", result)
-    return text
-
-
-def _alphas_text(cells: list[Cell], default) -> str:
-    """The ExpectRL cells' sweep ("0.2, 0.3"; per env where they differ), else ``default``'s."""
-    sweeps = {c.env: c.alphas for c in cells if c.method == "expectrl"}
-    txt = lambda a: ", ".join(f"{x:g}" for x in a)  # noqa: E731
-    if len(set(sweeps.values())) > 1:
-        return "; ".join(f"{txt(a)} ({env})" for env, a in sweeps.items())
-    return txt(next(iter(sweeps.values())) if sweeps else default)
-
-
-def _g(d: Optional[dict], k: str) -> str:
-    return "-" if not d or d.get(k) is None else str(d.get(k))
-
-
-def _fmt_diff(v: dict, unit: float) -> str:
-    if v.get("holds") is None:
-        return "-"
-    return f"{v['diff'] / unit:+.2f} ± {v['se'] / unit:.2f}" if unit > 1 else f"{v['diff']:+.1f} ± {v['se']:.1f}"
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {(f"{k:g}" if isinstance(k, float) else k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    return x
-
-
-def orderings(table: str, stats: dict, pcells: dict, present=None) -> dict:
-    """The paper's claimed orderings on ``stats`` (finished cells). A claim on a method that is
-    not among ``present`` (the campaign's cells) says "not in this campaign" instead of "pending"."""
-    def best(key, metric):
-        s = stats.get(key, {}).get(metric)
-        return None if s is None else s["all"]
-
-    def claim(a_key, b_key, metric, strict, pa, pb, a_stat=None):
-        missing = [k for k in (a_key, b_key) if present is not None and k not in present]
-        if missing:
-            v = {"holds": None, "text": f"not in this campaign ({', '.join(missing)})"}
-        else:
-            v = verdict(a_stat if a_stat is not None else best(a_key, metric), best(b_key, metric), strict)
-        return {**v, "paper": paper_verdict(pa, pb, strict) if pa is not None or pb is not None else "-"}
-
-    claims = {}
-    if table == "1":
-        p = lambda k: pcells.get(k)  # noqa: E731
-        claims["ExpectRL (best α < 0.5) > TD3 one critic"] = claim("expectrl", "td3_single", "nominal", True,
-                                                                   p("expectrl"), p("td3_single"))
-        claims["ExpectRL (best α) >= TD3 twin critic"] = claim("expectrl", "td3", "nominal", False, p("expectrl"), p("td3"))
-        per = stats.get("expectrl", {}).get("nominal", {}).get("per_alpha", {})
-        for a, s in per.items():
-            claims[f"ExpectRL α={a:g} > TD3 one critic"] = {**claim("expectrl", "td3_single", "nominal", True, None, None,
-                                                                    a_stat=s), "paper": "-"}
-        claims["AutoExpectRL >= TD3 twin critic"] = claim("auto", "td3", "nominal", False, p("auto"), p("td3"))
-    elif table == "2":
-        pw = lambda k: (pcells.get(k) or {}).get("worst")  # noqa: E731
-        claims["ExpectRL worst > TD3 worst"] = claim("expectrl", "td3", "worst", True, pw("expectrl"), pw("td3"))
-        claims["AutoExpectRL worst > TD3 worst"] = claim("auto", "td3", "worst", True, pw("auto"), pw("td3"))
-    return claims
-
-
-BIAS_KEYS = ("q", "g", "bias", "q0", "g0")
-
-
-def reporting_rules(cell: dict, alpha: Optional[float] = None, late: float = 0.6) -> dict:
-    """Per run, the nominal return under three reporting rules (the paper does not say which
-    its Table 1 uses): the final policy's (cell.json), the best of the training-time evaluations
-    and the final one, and the mean of those at >= ``late`` x steps. {rule: common.stat}."""
-    steps = cell["settings"]["steps"]
-    by_run: dict[int, dict[int, float]] = {}
-    for r in cell["runs"]:
-        if alpha is None or (r["alpha"] is not None and abs(r["alpha"] - alpha) < 1e-9):
-            by_run[r["index"]] = {steps: r["nominal"]}
-    for e in cell.get("evals", []):
-        if e["run"] in by_run and e.get("nominal") is not None:
-            by_run[e["run"]].setdefault(e["step"], e["nominal"])
-    runs = [v for v in by_run.values() if v.get(steps) is not None]
-    return {"final": common.stat([v[steps] for v in runs]),
-            "best": common.stat([max(v.values()) for v in runs]),
-            "late": common.stat([np.mean([x for s, x in v.items() if s >= late * steps]) for v in runs])}
-
-
-def rules_section(env_cells: dict, loaded: dict, unit: float) -> list[str]:
-    rows = []
-    for cid, c in env_cells.items():
-        d = loaded[cid]
-        if isinstance(c, DerivedCell) and d is not None and loaded.get(c.source):
-            d = {**d, "evals": loaded[c.source]["evals"]}  # its runs' evaluations, by run index
-        if d is None or not d.get("evals"):
-            continue
-        for a in sorted({r["alpha"] for r in d["runs"] if r["alpha"] is not None}) or [None]:
-            st = reporting_rules(d, a)
-            rows.append([c.label + (f" α={a:g}" if a is not None else "")]
-                        + [common.fmt(st[k]["mean"], st[k]["se"], unit, st[k]["n"]) for k in ("final", "best", "late")])
-    if not rows:
-        return []
-    return ["Nominal return under three reporting rules (the paper does not say which its Table 1 uses): the "
-            "final policy, the best of the `eval_every` evaluations and the final one, and the mean of those at "
-            ">= 60 % of the steps. Mean ± SE over seeds.", "",
-            common.md_table(["method", "final", "best evaluation", "mean of the late evaluations"], rows), ""]
-
-
-def bias_section(env_cells: dict, loaded: dict, unit: float) -> list[str]:
-    rows = []
-    for cid, c in env_cells.items():
-        d = loaded[cid]
-        if d is None or not any(r.get("value_bias") for r in d["runs"]):
-            continue
-        alphas = sorted({r["alpha"] for r in d["runs"] if r["alpha"] is not None}) or [None]
-        for a in alphas:
-            vals = {k: common.stat(bias_values(d, k, a)) for k in ("q", "g", "bias", "bias_min", "rel_bias", "q0", "g0")}
-            label = c.label + (f" α={a:g}" if a is not None else "")
-            critic = {"td3": "Q1", "auto": "reported head"}.get(c.algo, "the one")
-            rows.append([label, critic] + [f"{vals[k]['mean']:.1f} ± {vals[k]['se']:.1f}" for k in ("q", "g", "bias", "bias_min")]
-                        + [f"{vals['rel_bias']['mean']:+.2f} ± {vals['rel_bias']['se']:.2f}"]
-                        + [f"{vals[k]['mean']:.1f} ± {vals[k]['se']:.1f}" for k in ("q0", "g0")])
-    if not rows:
-        return []
-    return ["Value-estimation bias at the final evaluation (raw returns, not x 10^3): the critic's Q(s, μ(s)) "
-            "averaged over the states of the deterministic evaluation episodes against the discounted return that "
-            "followed them (states whose return is cut by the time limit within the discount horizon left out); "
-            "bias = Q − G, relative = bias / |G|; Q0 / G0 at the initial states. Q is TD3's Q1 (the critic its "
-            "actor maximises); bias (min) uses the minimum over the critics (TD3's target; the same with one "
-            "critic); AutoExpectRL's is the reported head's critic. Mean ± SE over seeds.", "",
-            common.md_table(["method", "critic", "Q", "G", "bias", "bias (min)", "relative", "Q0", "G0"], rows), ""]
-
-
-def numenvs_section(cells: list[Cell], loaded: dict) -> list[str]:
-    rows = []
-    for c in cells:
-        d = loaded[c.id]
-        if d is None:
-            rows.append([c.id, c.num_envs, "-", "-", "-"])
-            continue
-        s = common.stat(values(d, "nominal"))
-        rows.append([c.id, c.num_envs, common.fmt(s["mean"], s["se"], paper.scale(c.env), s["n"]),
-                     _g(d, "train_wall_s"), _g(d, "env_steps_per_s_total")])
-    return ["## num_envs", "", "Same method, budget and seeds; only the env slots per run differ. The campaign's "
-            f"default is num_envs={DEFAULT_NUM_ENVS} until this comparison is run (see DEFAULT_NUM_ENVS in "
-            "experiments/reproduce.py).", "",
-            common.md_table(["cell", "num_envs", "nominal return (x 10^3)", "train s", "env steps/s total"], rows), ""]
-
-
-def make_figures(args: Args, env: str, env_cells: dict, loaded: dict, stats: dict, pcells: dict, fig_dir: Path) -> list:
-    from expectjax import plots
-
-    figs = []
-    unit = paper.scale(env)
-    metric = "nominal" if args.table != "2" else "worst"
-    ex = stats.get("expectrl", {}).get(metric, {})
-    if args.table != "numenvs" and ex.get("per_alpha"):
-        per = ex["per_alpha"]
-        alphas = sorted(per)
-        bands = {}
-        for key, lab in (("td3", "TD3 twin critic"), ("td3_single", "TD3 1 critic (α = 0.5)"), ("auto", "AutoExpectRL")):
-            s = stats.get(key, {}).get(metric)
-            if s is not None:
-                bands[lab] = (s["all"]["mean"] / unit, s["all"]["se"] / unit)
-        ppoints = {}
-        if args.table == "1":
-            for key, lab in (("td3", "paper TD3"), ("td3_single", "paper TD3 1 critic"), ("expectrl", "paper ExpectRL best α"),
-                             ("auto", "paper AutoExpectRL")):
-                if pcells.get(key):
-                    ppoints[lab] = pcells[key]
-        else:
-            for key, lab in (("td3", "paper TD3"), ("expectrl", "paper ExpectRL best α"), ("auto", "paper AutoExpectRL")):
-                w = (pcells.get(key) or {}).get("worst")
-                if w:
-                    ppoints[lab] = w
-        ylabel = {"nominal": "final nominal return", "worst": "worst case over the grid"}[metric]
-        ylabel += " (x 10^3)" if unit == 1e3 else (" (x 10^5)" if unit == 1e5 else "")
-        p = fig_dir / f"{env}_{metric}_vs_alpha.png"
-        plots.campaign_vs_alpha(alphas, [per[a]["mean"] / unit for a in alphas], [per[a]["se"] / unit for a in alphas],
-                                bands=bands, paper=ppoints, title=f"{env}: {ylabel.split(' (')[0]} vs α ({args.budget})",
-                                ylabel=ylabel, path=p)
-        figs.append(p)
-    # training curves (curve.csv) and the value estimates over training (evals.jsonl)
-    curves, qg = {}, {}
-    for cid, c in env_cells.items():
-        if loaded[cid] is None or isinstance(c, DerivedCell):  # its runs' curves are the ExpectRL cell's α=0.5
-            continue
-        rows = _curve_rows(Path(args.out) / "cells" / cid / "curve.csv")
-        group = (lambda r, lab=c.label: lab if r.get("alpha") is None else f"{lab} α={r['alpha']:g}")
-        curves.update(plots.curves_from_metrics(rows, group=group))
-        qg.update(plots.value_estimates_from_evals(loaded[cid]["evals"], loaded[cid]["eval"], c.steps, group=group))
-    if curves:
-        p = fig_dir / f"{env}_learning_curves.png"
-        plots.learning_curves(curves, title=f"{env}: training return ({args.budget})", path=p)
-        figs.append(p)
-    if qg:
-        p = fig_dir / f"{env}_value_bias.png"
-        plots.value_estimates(qg, title=f"{env}: critic estimate vs discounted return ({args.budget})", path=p)
-        figs.append(p)
-    # the same per run, beside the training batch's estimate (curve.csv's q): when a collapse starts
-    runs = {}
-    for cid, c in env_cells.items():
-        if loaded[cid] is None or isinstance(c, DerivedCell):
-            continue
-        group = (lambda r, lab=c.label: lab if r.get("alpha") is None else f"{lab} α={r['alpha']:g}")
-        runs.update(plots.value_bias_by_run(loaded[cid]["evals"], loaded[cid]["eval"], c.steps,
-                                            _curve_rows(Path(args.out) / "cells" / cid / "curve.csv"), group=group))
-    if runs:
-        p = fig_dir / f"{env}_value_bias_along_training.png"
-        plots.value_bias_along_training(
-            runs, title=f"{env}: per run, the critic's estimate on the evaluation states vs the discounted return "
-                        f"that followed, and on the training batches ({args.budget})", path=p)
-        figs.append(p)
-    # AutoExpectRL: its bandit's arm probabilities over training, one panel per seed
-    for cid, c in env_cells.items():
-        cfg = _read_json(Path(args.out) / "cells" / cid / "config.json")
-        rows = [r for r in _curve_rows(Path(args.out) / "cells" / cid / "curve.csv") if r["arm_probs"]]
-        if c.method != "auto" or loaded[cid] is None or cfg is None or not rows:
-            continue
-        p = fig_dir / f"{env}_auto_arm_probs.png"
-        rule = cfg.get("bandit", "paper")
-        plots.arm_probabilities(rows, loaded[cid]["runs"], cfg["arms"], learning_starts=cfg["learning_starts"],
-                                title=f"{env}: AutoExpectRL's arm probabilities (eta={cfg['eta']:g}, bandit={rule}; {args.budget})",
-                                path=p)
-        figs.append(p)
-    return figs
-
-
-def _curve_rows(path: Path) -> list[dict]:
-    import csv
-
-    if not path.is_file():
-        return []
-    rows = []
-    with open(path) as f:
-        for r in csv.DictReader(f):
-            rows.append({"step": int(r["step"]), "alpha": float(r["alpha"]) if r["alpha"] else None,
-                         "return": float(r["return"]) if r["return"] else None, "run": int(r["run"]),
-                         "seed": int(r["seed"]) if r.get("seed") else None,
-                         "q": float(r["q"]) if r.get("q") else None,
-                         "arm_probs": [float(x) for x in r["arm_probs"].split()] if r.get("arm_probs") else None})
-    return rows
 
 
 def parse(argv) -> tuple[Args, list[str]]:
