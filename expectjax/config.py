@@ -1,9 +1,13 @@
 """The typed run configuration, its presets and the key=value override parser.
 
 The schema is a dataclass; OmegaConf parses the ``key=value`` dotlist against it, so the
-command line is derived from the dataclass (one field, one docstring-like comment, one key)
-and never copied by hand. Presets are functions returning overrides, applied before the
-user's own.
+command line is derived from the dataclass (one field, one key, its documentation in the
+field's metadata: :func:`expectjax.keys.key`) and never copied by hand. ``Config`` is the
+common keys (:class:`_Common`) plus each registered family's own key dataclass
+(``expectjax.algos``), rebuilt when a family is registered at run time. Presets are functions
+returning overrides, applied before the user's own. Validation checks the common keys, refuses
+a key that the chosen algo does not read (asking its registry entry) and the env capabilities
+it needs (asking the env's record), then runs the family's own checks.
 """
 
 from __future__ import annotations
@@ -14,90 +18,87 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, List, Optional
 
 from expectjax import algos as algos_lib
+from expectjax import keys as keys_lib
 from expectjax.choices import INITS  # initial layer weights (expectjax.networks)
-from expectjax.envs.registry import TOY_ENV  # noqa: F401  (expectjax.toy.PointMass, registered like any env)
+from expectjax.envs import registry as env_registry
+from expectjax.envs.registry import TOY_ENV  # noqa: F401  (expectjax.envs.toy.PointMass, registered like any env)
 from expectjax.errors import ConfigError
+from expectjax.keys import key
 
-ALGOS = algos_lib.NAMES
 COMPUTE_DTYPES = ("float32", "bfloat16")  # the networks' compute dtype (expectjax.networks.COMPUTE_DTYPES)
 
 
 @dataclass
 class _Common:
-    # --- what to train -------------------------------------------------------------------
-    env: str = "hopper"  # a base env (ant, halfcheetah, hopper, walker2d, humanoidstandup) or a robust set (hopper3, ...)
-    algo: str = "expectrl"  # td3 (twin critics) | td3_single (one critic, L2) | expectrl (one critic, expectile) | auto (AutoExpectRL) | m2td3 | soft_m2td3 | sac | sac_single | expectsac; expectjax/algos
-    alpha: Optional[List[float]] = None  # expectile level(s) in (0, 1), expectrl and expectsac only (default 0.3); alpha=0.2,0.3 sweeps in one program
-    seeds: int = 1  # runs per alpha; seed values are seed, seed+1, ..., seed+seeds-1
-    seed: int = 0  # first seed
-    steps: int = 1_000_000  # env steps per run
-    dr: bool = False  # domain randomisation: omega ~ U(set) at every episode reset (robust sets only)
-    preset: Optional[str] = None  # paper | smoke | m2td3 | sac: defaults applied before the other overrides (none given: the algo family's reference preset, see FAMILY_PRESETS; config.json records the one applied)
-    # --- hyperparameters (defaults: the paper's appendix table; each family's preset may change them)
-    num_envs: int = 1  # env slots per run; each iteration collects train_freq transitions in total
-    actor_lr: float = 3e-4  # Adam step size of the actor (SAC: also of the temperature)
-    critic_lr: float = 3e-3  # Adam step size of the critic(s)
-    batch_size: int = 100  # transitions per gradient step, drawn uniformly from the replay
-    buffer_size: int = 300_000  # replay capacity per run (FIFO)
-    gamma: float = 0.99  # discount factor
-    tau: float = 0.005  # polyak step: target <- (1 - tau) target + tau online
-    policy_delay: int = 2  # critic steps per actor and target step (TD3 family, M2TD3)
-    target_noise: float = 0.2  # std of the target policy smoothing noise, in [-1, 1] action units (TD3 family, M2TD3)
-    target_noise_clip: float = 0.5  # ... clipped to +- this
-    expl_noise: float = 0.1  # std of the Gaussian exploration noise added to the policy's action (TD3 family, M2TD3)
-    learning_starts: int = 70_000  # uniform random actions and no updates before this many steps
-    train_freq: int = 100  # transitions collected per iteration (over all env slots of a run)
-    gradient_steps: int = 100  # gradient steps per iteration (update-to-data ratio 1 by default)
-    hidden: List[int] = field(default_factory=lambda: [400, 300])  # hidden layer widths of actor and critic
-    init: str = "flax"  # initial weights: flax (lecun-normal, zero biases) | torch (nn.Linear's U(+-1/sqrt(fan_in)), preset=paper)
-    # --- update program (speed only: the same arithmetic, see docs/performance.md) -------
-    update_unroll: int = 1  # unroll factor of the scan over delay cycles (and the cycle's own critic steps when > 1)
-    fused_adam: bool = False  # one Adam pass over each network's parameters flattened into one vector (optax.flatten)
-    flat_update: bool = False  # TD3 family: parameters, targets and Adam moments as flat vectors over an iteration's gradient steps (one Adam pass per network step, one Polyak pass over both targets; implies fused_adam's optimiser state)
-    batched_resets: bool = False  # compute an iteration's env resets for all its env steps in one batched call before them (the same states; not for m2td3)
-    # --- networks' arithmetic (changes the numbers, docs/performance.md#throughput-levers) ---
-    compute_dtype: str = "float32"  # TD3 family: float32 | bfloat16 matmuls and activations on float32 master weights (parameters, Adam and losses stay float32)
-    # --- physics ---------------------------------------------------------------------------
-    solver_iterations: Optional[int] = None  # MJX solver iterations (None: the env's documented default)
-    ls_iterations: Optional[int] = None  # MJX line-search iterations (None: the env's default)
-    # --- shell: logging and output ------------------------------------------------------
-    chunk_steps: int = 10_000  # env steps per run between host syncs (progress, metrics, checkpoints)
-    out: Optional[str] = None  # output folder (default: a fresh dated folder under runs/)
-    overwrite: bool = False  # allow writing into an existing output folder
-    progress: bool = True  # show a progress bar
-    tensorboard: bool = True  # also write TensorBoard event files
-    # --- long runs: checkpoints, resume, guards -------------------------------------------
-    ckpt_every: int = 100_000  # env steps per run between orbax checkpoints, at the chunk boundary reaching each multiple (0: only the final one)
-    ckpt_keep: int = 2  # checkpoints kept
-    resume: Optional[str] = None  # resume=FOLDER continues a killed run from its last checkpoint, with its saved config
-    memory_limit_gb: Optional[float] = None  # device memory to plan for (None: what the device reports)
-    # --- robust evaluation ---------------------------------------------------------------------
-    eval: bool = False  # evaluate on the set's grid (and nominally) at the end: eval.json, eval.csv
-    eval_every: int = 0  # also every this many env steps during training: evals.jsonl (0: never)
-    eval_grid: int = 10  # grid points per dimension (10 / 100 / 1000 points for 1-D / 2-D / 3-D sets)
-    eval_episodes: int = 30  # episodes per grid point
-    # --- devices and processes (docs/sharding.md) -------------------------------------------
-    devices: str = "all"  # devices (per process) the runs are split over: all | N; runs are padded to a multiple of the count
-    coordinator: Optional[str] = None  # HOST:PORT of process 0 of a multi-process run (jax.distributed); None: one process
-    num_processes: Optional[int] = None  # processes of a multi-process run (None: one process)
-    process_id: Optional[int] = None  # this process's index in 0..num_processes-1; process 0 writes the files
+    env: str = key("hopper", "a base env (ant, halfcheetah, hopper, walker2d, humanoidstandup) or a robust set (hopper3, ...)", accepted=lambda: env_registry.NAMES, section="what to train")
+    algo: str = key("expectrl", "td3 (twin critics) | td3_single (one critic, L2) | expectrl (one critic, expectile) | auto (AutoExpectRL) | m2td3 | soft_m2td3 | sac | sac_single | expectsac; expectjax/algos", accepted=lambda: algos_lib.NAMES)
+    alpha: Optional[List[float]] = key(None, "expectile level(s) in (0, 1), expectrl and expectsac only (default 0.3); alpha=0.2,0.3 sweeps in one program")
+    seeds: int = key(1, "runs per alpha; seed values are seed, seed+1, ..., seed+seeds-1")
+    seed: int = key(0, "first seed")
+    steps: int = key(1_000_000, "env steps per run")
+    dr: bool = key(False, "domain randomisation: omega ~ U(set) at every episode reset (robust sets only)")
+    preset: Optional[str] = key(None, "paper | smoke | m2td3 | sac: defaults applied before the other overrides (none given: the algo family's reference preset, see FAMILY_PRESETS; config.json records the one applied)", accepted=lambda: tuple(PRESETS))
+    num_envs: int = key(1, "env slots per run; each iteration collects train_freq transitions in total",
+                        section="hyperparameters (defaults: the paper's appendix table; each family's preset may change them)")
+    actor_lr: float = key(3e-4, "Adam step size of the actor (SAC: also of the temperature)")
+    critic_lr: float = key(3e-3, "Adam step size of the critic(s)")
+    batch_size: int = key(100, "transitions per gradient step, drawn uniformly from the replay")
+    buffer_size: int = key(300_000, "replay capacity per run (FIFO)")
+    gamma: float = key(0.99, "discount factor")
+    tau: float = key(0.005, "polyak step: target <- (1 - tau) target + tau online")
+    policy_delay: int = key(2, "critic steps per actor and target step (TD3 family, M2TD3)")
+    target_noise: float = key(0.2, "std of the target policy smoothing noise, in [-1, 1] action units (TD3 family, M2TD3)")
+    target_noise_clip: float = key(0.5, "... clipped to +- this")
+    expl_noise: float = key(0.1, "std of the Gaussian exploration noise added to the policy's action (TD3 family, M2TD3)")
+    learning_starts: int = key(70_000, "uniform random actions and no updates before this many steps")
+    train_freq: int = key(100, "transitions collected per iteration (over all env slots of a run)")
+    gradient_steps: int = key(100, "gradient steps per iteration (update-to-data ratio 1 by default)")
+    hidden: List[int] = key(doc="hidden layer widths of actor and critic", factory=lambda: [400, 300])
+    init: str = key("flax", "initial weights: flax (lecun-normal, zero biases) | torch (nn.Linear's U(+-1/sqrt(fan_in)), preset=paper)", accepted=INITS)
+    update_unroll: int = key(1, "unroll factor of the scan over delay cycles (and the cycle's own critic steps when > 1)", section="update program (speed only: the same arithmetic, see docs/performance.md)")
+    fused_adam: bool = key(False, "one Adam pass over each network's parameters flattened into one vector (optax.flatten)")
+    flat_update: bool = key(False, "TD3 family: parameters, targets and Adam moments as flat vectors over an iteration's gradient steps (one Adam pass per network step, one Polyak pass over both targets; implies fused_adam's optimiser state)", option=True)
+    batched_resets: bool = key(False, "compute an iteration's env resets for all its env steps in one batched call before them (the same states; not for m2td3)")
+    compute_dtype: str = key("float32", "TD3 family: float32 | bfloat16 matmuls and activations on float32 master weights (parameters, Adam and losses stay float32)", accepted=COMPUTE_DTYPES, option=True, section="networks' arithmetic (changes the numbers, docs/performance.md#throughput-levers)")
+    solver_iterations: Optional[int] = key(None, "MJX solver iterations (None: the env's documented default)", section="physics")
+    ls_iterations: Optional[int] = key(None, "MJX line-search iterations (None: the env's default)")
+    chunk_steps: int = key(10_000, "env steps per run between host syncs (progress, metrics, checkpoints)", section="shell: logging and output")
+    out: Optional[str] = key(None, "output folder (default: a fresh dated folder under runs/)")
+    overwrite: bool = key(False, "allow writing into an existing output folder")
+    progress: bool = key(True, "show a progress bar")
+    tensorboard: bool = key(True, "also write TensorBoard event files")
+    ckpt_every: int = key(100_000, "env steps per run between orbax checkpoints, at the chunk boundary reaching each multiple (0: only the final one)", section="long runs: checkpoints, resume, guards")
+    ckpt_keep: int = key(2, "checkpoints kept")
+    resume: Optional[str] = key(None, "resume=FOLDER continues a killed run from its last checkpoint, with its saved config")
+    memory_limit_gb: Optional[float] = key(None, "device memory to plan for (None: what the device reports)")
+    eval: bool = key(False, "evaluate on the set's grid (and nominally) at the end: eval.json, eval.csv", section="robust evaluation")
+    eval_every: int = key(0, "also every this many env steps during training: evals.jsonl (0: never)")
+    eval_grid: int = key(10, "grid points per dimension (10 / 100 / 1000 points for 1-D / 2-D / 3-D sets)")
+    eval_episodes: int = key(30, "episodes per grid point")
+    devices: str = key("all", "devices (per process) the runs are split over: all | N; runs are padded to a multiple of the count", section="devices and processes (docs/sharding.md)")
+    coordinator: Optional[str] = key(None, "HOST:PORT of process 0 of a multi-process run (jax.distributed); None: one process")
+    num_processes: Optional[int] = key(None, "processes of a multi-process run (None: one process)")
+    process_id: Optional[int] = key(None, "this process's index in 0..num_processes-1; process 0 writes the files")
 
 
-@dataclass
-class Config(*reversed(algos_lib.field_classes()), _Common):
-    """The run configuration: the common keys above, then each registered algorithm's own keys
-    (``expectjax.algos.REGISTRY``), in registry order."""
+_CONFIG_CLASSES: dict[tuple, type] = {}
+
+
+def _config_class(key_classes: tuple[type, ...]) -> type:
+    """The ``Config`` dataclass of these family key classes (one class per set of families, so
+    that unregistering a plug-in gives back the very class configs were made with)."""
+    if key_classes not in _CONFIG_CLASSES:
+        ns = {"__module__": __name__, "__qualname__": "Config",
+              "__doc__": "The run configuration: the common keys (_Common), then each registered algorithm "
+                         "family's own keys (``expectjax.algos.REGISTRY``), in registry order."}
+        _CONFIG_CLASSES[key_classes] = dataclass(type("Config", (*reversed(key_classes), _Common), ns))
+    return _CONFIG_CLASSES[key_classes]
 
 
 def _paper() -> dict[str, Any]:
     """The paper's setup: the Config defaults (its appendix table and TD3's constants) and
     PyTorch's layer initialisation, which its baseline code (SB3) uses."""
     return dict(init="torch")
-
-
-_REFERENCE_PRESETS: dict[str, Callable[[], dict[str, Any]]] = {"paper": _paper}
-for _entry in algos_lib.REGISTRY:
-    _REFERENCE_PRESETS.update(_entry.presets)
 
 
 def _smoke(algo: str) -> dict[str, Any]:
@@ -107,12 +108,22 @@ def _smoke(algo: str) -> dict[str, Any]:
     return {**_REFERENCE_PRESETS[entry.default_preset](), **entry.smoke()}
 
 
-# preset= name -> (algo -> overrides); every name but smoke ignores the algo
-PRESETS: dict[str, Callable[[str], dict[str, Any]]] = {"paper": lambda algo: _paper(), "smoke": _smoke}
-for _name, _fn in _REFERENCE_PRESETS.items():
-    PRESETS.setdefault(_name, lambda algo, _fn=_fn: _fn())
-# the preset applied when the command line names none: each algo family's reference settings
-FAMILY_PRESETS: dict[str, str] = {n: e.default_preset for e in algos_lib.REGISTRY for n in e.names}
+def _rebuild() -> None:
+    """The tables derived from the registry: ``Config``, its fields, the presets (at import and
+    after every ``algos.register`` / ``unregister``)."""
+    global Config, FIELDS, INT_FIELDS, _REFERENCE_PRESETS, PRESETS, FAMILY_PRESETS
+    Config = _config_class(algos_lib.field_classes())
+    FIELDS = tuple(f.name for f in dataclasses.fields(Config))
+    INT_FIELDS = tuple(sorted(_field_kinds(Config)[0]))
+    _REFERENCE_PRESETS = {"paper": _paper}
+    for entry in algos_lib.REGISTRY:
+        _REFERENCE_PRESETS.update(entry.presets)
+    # preset= name -> (algo -> overrides); every name but smoke ignores the algo
+    PRESETS = {"paper": lambda algo: _paper(), "smoke": _smoke}
+    for name, fn in _REFERENCE_PRESETS.items():
+        PRESETS.setdefault(name, lambda algo, _fn=fn: _fn())
+    # the preset applied when the command line names none: each algo family's reference settings
+    FAMILY_PRESETS = {n: e.default_preset for e in algos_lib.REGISTRY for n in e.names}
 
 
 def default_preset(algo: str) -> str:
@@ -126,11 +137,8 @@ def preset_overrides(preset: str, algo: str) -> dict[str, Any]:
     if preset not in PRESETS:
         raise ConfigError(f"preset={preset!r} is not known; accepted: {', '.join(PRESETS)}")
     if preset == "smoke" and algo not in FAMILY_PRESETS:
-        raise ConfigError(f"algo={algo!r} is not known; accepted: {', '.join(ALGOS)}")
+        raise ConfigError(f"algo={algo!r} is not known; accepted: {', '.join(algos_lib.NAMES)}")
     return PRESETS[preset](algo)
-
-
-FIELDS = tuple(f.name for f in dataclasses.fields(Config))
 
 
 def _field_kinds(schema) -> tuple[set[str], set[str]]:
@@ -148,10 +156,11 @@ def _field_kinds(schema) -> tuple[set[str], set[str]]:
     return ints, lists
 
 
-INT_FIELDS = tuple(sorted(_field_kinds(Config)[0]))
+_rebuild()
+algos_lib.on_change(_rebuild)
 
 
-def _normalise(arg: str, ints=INT_FIELDS, lists=("alpha", "arms", "hidden")) -> str:
+def _normalise(arg: str, ints=(), lists=("alpha", "arms", "hidden")) -> str:
     """``alpha=0.2,0.3`` is the natural way to write a sweep; OmegaConf wants ``[0.2,0.3]``;
     ``steps=1e6`` and ``steps=1_000_000`` mean an integer."""
     key, sep, value = arg.partition("=")
@@ -229,23 +238,19 @@ def parse(args: list[str] | tuple[str, ...] = ()) -> Config:
     return config
 
 
-# Keys added after run folders were written without them, and the value that reproduces what
-# those runs did (a resumed or evaluated old folder keeps its arithmetic; a new run's default is
-# the reference's form)
-SAVED_BEFORE_KEY: dict[str, Any] = {"m2td3_expl_noise": "per_dim", "m2td3_critic_action": "unit", "sac_log_prob": "exact"}
-
-
 def from_dict(d: dict[str, Any]) -> Config:
     """A Config from a saved dict (e.g. the output folder's config.json), validated. A key the
-    dict lacks takes its default, except the keys of :data:`SAVED_BEFORE_KEY`, which take the
-    value the engine used before the key existed."""
+    dict lacks takes its default, except a family key declared with ``key(before=...)``
+    (added after run folders were written without it), which takes the value the engine used
+    before the key existed: a resumed or evaluated old folder keeps its arithmetic."""
     unknown = set(d) - set(FIELDS)
     if unknown:
         raise ConfigError(f"unknown keys {sorted(unknown)}; accepted keys: {', '.join(FIELDS)}")
     algo = d.get("algo", Config.algo)
-    entry = algos_lib.get(algo) if algo in ALGOS else None
-    own = {f.name for f in dataclasses.fields(entry.keys)} if entry is not None and entry.keys is not None else set()
-    config = Config(**{**{k: v for k, v in SAVED_BEFORE_KEY.items() if k in own}, **d})
+    entry = algos_lib.get(algo) if algo in algos_lib.NAMES else None
+    own = dataclasses.fields(entry.keys) if entry is not None and entry.keys is not None else ()
+    before = {f.name: keys_lib.saved_before(f) for f in own if keys_lib.saved_before(f) is not dataclasses.MISSING}
+    config = Config(**{**before, **d})
     if config.preset is None:  # a hand-written dict without it: name the family's (no overrides are applied here)
         config.preset = default_preset(config.algo)
     validate(config)
@@ -269,15 +274,21 @@ def _first_line(e: Exception) -> str:
     return str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
 
 
+def _show(v: Any) -> str:
+    return str(v).lower() if isinstance(v, bool) else _dump(v)
+
+
+def _check_accepted(c: Config, fields) -> None:
+    """Every enumerated key among ``fields`` holds one of its accepted values (``key(accepted=)``)."""
+    for f in fields:
+        values = keys_lib.accepted(f)
+        if values is not None and getattr(c, f.name) not in values:
+            raise ConfigError(f"{f.name}={getattr(c, f.name)!r} is not known; accepted: {', '.join(values)}")
+
+
 def validate(c: Config) -> None:
     """Raises ConfigError naming the key and what it accepts."""
-    from expectjax.envs import registry
-
-    names = registry.NAMES
-    if c.env not in names:
-        raise ConfigError(f"env={c.env!r} is not known; accepted: {', '.join(names)}")
-    if c.algo not in ALGOS:
-        raise ConfigError(f"algo={c.algo!r} is not known; accepted: {', '.join(ALGOS)}")
+    _check_accepted(c, dataclasses.fields(_Common))  # env, algo, preset, init, compute_dtype
     if c.alpha is not None and not c.alpha:
         raise ConfigError("alpha must list at least one value in (0, 1), e.g. alpha=0.3 or alpha=0.2,0.3")
     for a in list(c.alpha or []):
@@ -298,14 +309,14 @@ def validate(c: Config) -> None:
         raise ConfigError(f"gamma must lie in (0, 1]; got {c.gamma}")
     if not 0.0 < c.tau <= 1.0:
         raise ConfigError(f"tau must lie in (0, 1]; got {c.tau}")
-    if c.init not in INITS:
-        raise ConfigError(f"init={c.init!r} is not known; accepted: {', '.join(INITS)}")
     if not c.hidden or any(h < 1 for h in c.hidden):
         raise ConfigError(f"hidden must list positive layer widths, e.g. hidden=400,300; got {c.hidden}")
-    if c.dr and c.env in registry.ENV_NAMES:  # the toy has a set of its own
+    if c.dr and env_registry.UNCERTAINTY_SET not in env_registry.capabilities(c.env):
+        sets = env_registry.set_names_of(c.env)
+        hint = f" (e.g. env={sets[0]}..{sets[-1][len(c.env):]})" if sets else ""
         raise ConfigError(
-            f"dr=true needs a robust set (e.g. env={c.env}1..3): env={c.env!r} has no uncertainty set; "
-            f"accepted: {', '.join(registry.SET_NAMES)}"
+            f"dr=true needs a robust set{hint}: env={c.env!r} has no uncertainty set; "
+            f"accepted: {', '.join(env_registry.names_with(env_registry.UNCERTAINTY_SET))}"
         )
     for k in ("ckpt_every", "eval_every"):
         if getattr(c, k) < 0:
@@ -318,22 +329,36 @@ def validate(c: Config) -> None:
         raise ConfigError(f"memory_limit_gb must be > 0; got {c.memory_limit_gb}")
     if c.chunk_steps % c.train_freq:
         raise ConfigError(f"chunk_steps ({c.chunk_steps}) must be a multiple of train_freq ({c.train_freq})")
-    if c.compute_dtype not in COMPUTE_DTYPES:
-        raise ConfigError(f"compute_dtype={c.compute_dtype!r} is not known; accepted: {', '.join(COMPUTE_DTYPES)}")
-    if c.compute_dtype != "float32" and c.algo not in algos_lib.TD3_FAMILY.names:
-        raise ConfigError(f"compute_dtype={c.compute_dtype} applies to the TD3 family ({', '.join(algos_lib.TD3_FAMILY.names)}); "
-                          f"got algo={c.algo}")
-    if c.flat_update and c.algo not in algos_lib.TD3_FAMILY.names:
-        raise ConfigError(f"flat_update=true applies to the TD3 family ({', '.join(algos_lib.TD3_FAMILY.names)}); got algo={c.algo}")
-    _refuse_other_families_keys(c)
-    algos_lib.get(c.algo).validate(c)  # the algorithm's own keys (expectjax/algos)
+    entry = algos_lib.get(c.algo)
+    _refuse_keys_not_read(c, entry)
+    if entry.keys is not None:
+        _check_accepted(c, dataclasses.fields(entry.keys))
+    for cap in sorted(entry.needs):  # the env capabilities the family needs, from the env's record
+        if cap not in env_registry.capabilities(c.env):
+            raise ConfigError(f"algo={c.algo} needs {env_registry.CAPABILITIES[cap]}: env={c.env!r} has none; accepted: "
+                              f"{', '.join(env_registry.names_with(cap))}")
+    entry.validate(c)  # the family's own checks (expectjax/algos)
     _validate_devices(c)
 
 
-def _refuse_other_families_keys(c: Config) -> None:
-    """A key only another algorithm family reads, set away from its default, would be ignored
-    without a word (``algo=sac eta=0.5``): refused, naming the family that reads it."""
-    own = algos_lib.get(c.algo)
+def _refuse_keys_not_read(c: Config, own: algos_lib.Entry) -> None:
+    """A key that ``c.algo`` does not read, set away from its default, would be ignored without a
+    word (``algo=sac eta=0.5``): refused, naming who reads it. Asks the registry entries: the
+    swept key (``Entry.sweep``), the common option keys (``Entry.options``), another family's
+    keys, and the own family's keys that only some of its names read (``key(only=)``)."""
+    for k in sorted({e.sweep.key for e in algos_lib.REGISTRY if e.sweep is not None}):
+        if getattr(c, k) is None or own.sweeps(c.algo) and own.sweep.key == k:
+            continue
+        if own.sweep is not None and own.sweep.key == k:
+            readers, note = own.sweep.names, own.sweep.note
+        else:
+            readers, note = tuple(n for e in algos_lib.REGISTRY if e.sweep is not None and e.sweep.key == k
+                                  for n in e.sweep.names), ""
+        raise ConfigError(f"{k} applies to algo={'|'.join(readers)} only{note}; got algo={c.algo} {k}={_dump(getattr(c, k))}")
+    for f in dataclasses.fields(_Common):
+        if keys_lib.is_option(f) and f.name not in own.options and getattr(c, f.name) != keys_lib.default_of(f):
+            readers = [f"{e.title} ({', '.join(e.names)})" for e in algos_lib.REGISTRY if f.name in e.options]
+            raise ConfigError(f"{f.name}={_show(getattr(c, f.name))} applies to {' and '.join(readers)}; got algo={c.algo}")
     own_keys = {f.name for f in dataclasses.fields(own.keys)} if own.keys is not None else set()
     for entry in algos_lib.REGISTRY:
         if entry is own or entry.keys is None:
@@ -342,6 +367,12 @@ def _refuse_other_families_keys(c: Config) -> None:
             if k not in own_keys:
                 raise ConfigError(f"{k} applies to algo={'|'.join(entry.names)} only; got algo={c.algo} "
                                   f"{k}={_dump(getattr(c, k))}")
+    if own.keys is not None:
+        for f in dataclasses.fields(own.keys):
+            readers = keys_lib.only(f)
+            if readers and c.algo not in readers and getattr(c, f.name) != keys_lib.default_of(f):
+                raise ConfigError(f"{f.name} applies to algo={'|'.join(readers)} only; got algo={c.algo} "
+                                  f"{f.name}={_dump(getattr(c, f.name))}")
 
 
 # --- devices and processes (docs/sharding.md) ---------------------------------------------------
@@ -368,81 +399,27 @@ def _validate_devices(c: Config) -> None:
             raise ConfigError("a multi-process run needs out=FOLDER, the same folder (on a shared file system) for every process")
 
 
-# --- --help: one line per key, grouped by family (expectjax.run) --------------------------------
+# --- what --help lists (expectjax.helptext) -------------------------------------------------------
+def key_fields() -> list[tuple[Optional[algos_lib.Entry], tuple[dataclasses.Field, ...]]]:
+    """The keys by owner: (None, the common keys), then (entry, its family's keys) per family."""
+    return [(None, dataclasses.fields(_Common))] + [(e, dataclasses.fields(e.keys)) for e in algos_lib.REGISTRY
+                                                     if e.keys is not None]
+
+
 def enumerated_keys() -> dict[str, tuple[str, ...]]:
-    """The keys that take one of a fixed set of values, and those values."""
-    from expectjax.envs import registry
-
-    return {"env": tuple(registry.NAMES), "algo": ALGOS, "preset": tuple(PRESETS), "init": INITS,
-            "compute_dtype": COMPUTE_DTYPES, "bandit": algos_lib.BANDIT_RULES,
-            "m2td3_expl_noise": algos_lib.M2TD3_EXPL_NOISE, "m2td3_critic_action": algos_lib.M2TD3_CRITIC_ACTION,
-            "sac_log_prob": algos_lib.SAC_LOG_PROB}
+    """The keys that take one of a fixed set of values, and those values (``key(accepted=)``)."""
+    return {f.name: keys_lib.accepted(f) for _, fields in key_fields() for f in fields if keys_lib.accepted(f) is not None}
 
 
-def _key_comments(cls: type) -> list[tuple[Optional[str], str, str]]:
-    """(section heading or None, key, its comment) for the fields of ``cls``, in order, from its
-    source: each field's trailing comment and the ``# --- heading ---`` lines above fields."""
-    import inspect
-    import re
-
-    out, heading = [], None
-    for line in inspect.getsource(cls).splitlines():
-        m = re.match(r"\s+# -+ (.*?) -*$", line)
-        if m:
-            heading = m.group(1).strip()
-            continue
-        m = re.match(r"\s+(\w+): [^=]+?=.*?(?:  # (.*))?$", line)
-        if m and m.group(1) in FIELDS:
-            out.append((heading, m.group(1), (m.group(2) or "").strip()))
-            heading = None
-    return out
+def reference_preset(entry: algos_lib.Entry) -> dict[str, Any]:
+    """The overrides of ``entry``'s reference preset (its names' default)."""
+    return _REFERENCE_PRESETS[entry.default_preset]()
 
 
-def describe_keys() -> str:
-    """Every key on one line: its default, what it does (the Config's own comment), the accepted
-    values of enumerated keys; grouped by family (the keys every algo reads first), with the
-    values each family's reference preset gives where they differ from the default."""
-    enums = enumerated_keys()
-    families = [(e, {k: v for k, v in _REFERENCE_PRESETS[e.default_preset]().items()}) for e in algos_lib.REGISTRY]
-    defaults = {f.name: (f.default if f.default is not dataclasses.MISSING else f.default_factory())  # type: ignore[misc]
-                for f in dataclasses.fields(Config)}
-
-    def show(v):
-        return str(v).lower() if isinstance(v, bool) else _dump(v)
-
-    def line(key, comment):
-        value = {**defaults, **families[0][1]}[key]  # the default algo's family (TD3: preset=paper)
-        text = f"  {key}={show(value)}"
-        others = [f"{e.default_preset}: {show(o[key])}" for e, o in families[1:] if key in o and o[key] != value]
-        if others:
-            text += f" ({', '.join(others)})"
-        text += f"  {comment}" if comment else ""
-        if key in enums and key != "preset":
-            text += f" [accepted: {', '.join(enums[key])}]"
-        return text
-
-    out = [f"Keys (default with the TD3 family's preset {families[0][0].default_preset}; in brackets the other "
-           "families' reference presets where they differ). With no preset= named, each algo family gets its own: "
-           + "; ".join(f"{'|'.join(e.names)} -> preset={e.default_preset}" for e, _ in families) + "."]
-    out.append("\nCommon keys (every algo):")
-    for heading, key, comment in _key_comments(_Common):
-        if heading:
-            out.append(f" {heading}:")
-        out.append(line(key, comment))
-    for e, _ in families:
-        if e.keys is None:
-            continue
-        out.append(f"\n{'|'.join(e.names)} only (expectjax/algos; default preset={e.default_preset}):")
-        for heading, key, comment in _key_comments(e.keys):
-            out.append(line(key, comment))
-    return "\n".join(out)
-
-
-DEFAULT_ALPHA = 0.3
+DEFAULT_ALPHA = algos_lib.DEFAULT_ALPHA
 
 
 def run_alphas(c: Config) -> tuple[Optional[float], ...]:
-    """The alpha of each run group: the sweep for expectrl and expectsac, (None,) for the other algos."""
-    if c.algo in ("expectrl", "expectsac"):
-        return tuple(float(a) for a in (c.alpha or [DEFAULT_ALPHA]))
-    return (None,)
+    """The swept value of each run group (the family's sweep: alpha for expectrl and expectsac),
+    ``(None,)`` for a family or algo without one."""
+    return algos_lib.sweep_values(c)

@@ -292,11 +292,11 @@ def _value_evaluator(env, act_slots, act_fn, value_fn, T: int, gamma: float) -> 
 
 
 def critic_label(algo: str) -> str:
-    """Which critic the diagnostic's Q is, by algo (eval.json's value_bias.critic)."""
-    return {"td3": "Q1 (critic 0, the one the actor maximises); q_min: the minimum of the twin critics",
-            "auto": "the critic head of the evaluated head: eval.json's `head` (under auto_eval=best_return the "
-                    "best-scoring one, which may differ from the bandit's `bandit_head`); evals.jsonl: the most "
-                    "probable arm's head"}.get(algo, "the one critic")
+    """Which critic the diagnostic's Q is, by algo (eval.json's value_bias.critic): the family's
+    registry entry says (``Entry.critic_labels``)."""
+    from expectjax import algos as algos_lib
+
+    return algos_lib.critic_label(algo)
 
 
 def summarize_value(stats, gamma: float, episode_length: int, algo: str = "") -> dict:
@@ -541,15 +541,16 @@ def validate_args(a: EvalArgs) -> None:
 
 
 def check_c_engine(env_name, engine: str) -> None:
-    """engine=mujoco / both needs an env with a Gymnasium v4 counterpart (not the toy)."""
+    """engine=mujoco / both needs an env with a Gymnasium v4 counterpart (not the toy): its
+    record's capability."""
+    from expectjax.envs import records
     from expectjax.mujoco_c import GYM_IDS
-    from expectjax.envs.robust import UnknownNameError, uncertainty_set
 
     try:
-        base = uncertainty_set(str(env_name)).env
-    except UnknownNameError:
-        base = None
-    if base not in GYM_IDS:
+        ok = records.GYM_REFERENCE in records.capabilities(str(env_name))
+    except KeyError:
+        ok = False
+    if not ok:
         raise EvalError(f"engine={engine} needs a MuJoCo env ({', '.join(GYM_IDS)} or one of their sets); "
                         f"this run's env is {env_name!r}")
 
@@ -689,7 +690,10 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
         ev = make_evaluator(env, policy_fn(loaded.trainer), episode_length,
                             value_fn=value_fn(loaded.trainer) if value else None, gamma=gamma)
     R = len(loaded.runs)
-    H = len(loaded.config.arms) if loaded.config.algo == "auto" and auto_eval == "best_return" else 1
+    from expectjax import algos as algos_lib
+
+    arms = algos_lib.head_alphas(loaded.config)  # a policy of bandit-chosen heads (auto): each head's alpha
+    H = len(arms) if arms is not None and auto_eval == "best_return" else 1
     actor, head, critic = loaded.actor, loaded.head, loaded.critic
     if H > 1:  # every head of every run as a policy of its own: run-major, R * H policies
         rep = lambda t: jax.tree_util.tree_map(lambda x: np.repeat(np.asarray(x), H, axis=0), t)  # noqa: E731
@@ -712,7 +716,7 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
         (grid_ret, _), (nom_ret, nom_stats) = grid_ret, nom_ret
     per_head = None
     if H > 1:
-        grid_ret, nom_ret, per_head, best = _best_heads(grid_ret, nom_ret, R, H, nominal_only, loaded.config.arms)
+        grid_ret, nom_ret, per_head, best = _best_heads(grid_ret, nom_ret, R, H, nominal_only, arms)
         chosen = best
         if value:  # the diagnostic of the head that is reported
             nom_stats = np.asarray(nom_stats).reshape((R, H) + np.shape(nom_stats)[1:])[np.arange(R), best]
@@ -736,7 +740,7 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
             })
         else:
             row.update({"worst": None, "average": None, "worst_point": None, "per_point_mean": None, "per_point_std": None})
-        if loaded.config.algo == "auto":
+        if arms is not None:
             row["auto_eval"] = auto_eval
             row["bandit_head"] = int(loaded.head[i])  # the bandit's highest-weight head at the end of training
             if per_head is not None:
@@ -751,7 +755,7 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
         "set": {"name": uset.name, "names": names, "low": np.asarray(uset.low).tolist(),
                 "high": np.asarray(uset.high).tolist(), "reference": ref.tolist()},
         "eval": {"grid": None if nominal_only else grid, "episodes": episodes, "seed": seed, "chunk": chunk_used,
-                 "runs_per_program": len(loaded.runs) * H, "auto_eval": auto_eval if loaded.config.algo == "auto" else None,
+                 "runs_per_program": len(loaded.runs) * H, "auto_eval": auto_eval if arms is not None else None,
                  "engine": engine, "physics": C_PHYSICS if c_engine else MJX_PHYSICS.format(**_solver(env)),
                  "device": "cpu (MuJoCo C); policy on " + str(jax.devices()[0]) if c_engine else str(jax.devices()[0]),
                  "episode_length": episode_length_used, "points": int(points.shape[0]),

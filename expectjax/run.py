@@ -51,7 +51,9 @@ SAC with one critic / ExpectSAC runs (seeds x alphas) in one compiled program. E
 
 
 def _help() -> str:
-    return USAGE + "\n" + config_lib.describe_keys()
+    from expectjax import helptext
+
+    return USAGE + "\n" + helptext.describe_keys()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,9 +68,11 @@ class RunSpec:
 
 
 def run_specs(c: Config) -> list[RunSpec]:
-    """Runs in program order: alpha-major, then seed."""
+    """Runs in program order: alpha-major (the family's sweep, ``algos.sweep_values``), then seed."""
+    from expectjax import algos as algos_lib
+
     specs = []
-    for alpha in config_lib.run_alphas(c):
+    for alpha in algos_lib.sweep_values(c):
         for s in range(c.seed, c.seed + c.seeds):
             specs.append(RunSpec(len(specs), s, alpha))
     return specs

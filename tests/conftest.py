@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import pytest
 
 from expectjax import config as config_lib
-from expectjax.toy import PointMass
+from expectjax.envs.toy import PointMass
 from expectjax.train import make_train
 
 TOY = dict(

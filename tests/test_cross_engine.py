@@ -232,7 +232,7 @@ def test_mjx_returns_scale_actions_to_the_control_range():
     mjx_returns maps the policy's action a to lo + (a + 1) / 2 (hi - lo) before stepping."""
     import dataclasses
 
-    from expectjax.toy import PointMass
+    from expectjax.envs.toy import PointMass
 
     env = PointMass(episode_length=20)
     env.sys = dataclasses.replace(env.sys, actuator_ctrlrange=jnp.array([[-0.5, 0.5]], jnp.float32))

@@ -12,7 +12,7 @@ from cli_helpers import cli
 from expectjax import compile_cache
 from expectjax import config as config_lib
 from expectjax import evaluate
-from expectjax.toy import PointMass
+from expectjax.envs.toy import PointMass
 from expectjax.train import make_train
 
 TINY = dict(env="pointmass", steps=1000, learning_starts=500, hidden=[16, 16], num_envs=4, chunk_steps=500,

@@ -313,7 +313,7 @@ def test_env_step_timing_loop_on_the_toy():
     import jax
     import jax.numpy as jnp
 
-    from expectjax.toy import PointMass
+    from expectjax.envs.toy import PointMass
     from experiments.probes.env_solver_probe import rollout_programs, time_rollouts
 
     env = PointMass()
@@ -339,7 +339,7 @@ def test_update_probe_floor_counts_float32_master_weights_under_bfloat16_compute
     import jax.numpy as jnp
 
     from conftest import toy_config
-    from expectjax.toy import PointMass
+    from expectjax.envs.toy import PointMass
     from expectjax.train import make_train
     from experiments.probes.update_probe import floor_bytes_per_grad_step
 

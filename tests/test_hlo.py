@@ -8,7 +8,7 @@ import pytest
 
 from conftest import toy_config
 from expectjax import sharding
-from expectjax.toy import PointMass
+from expectjax.envs.toy import PointMass
 from expectjax.train import make_train
 
 BUFFER = 12_345  # a size no other array of the program has

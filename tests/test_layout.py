@@ -38,7 +38,7 @@ def test_atomic_writers(tmp_path):
 
 def test_uncertainty_sets_meet_the_protocol():
     from expectjax.envs import UncertaintySetLike, uncertainty_set
-    from expectjax.toy import ToySet
+    from expectjax.envs.toy import ToySet
 
     for s in (ToySet(), uncertainty_set("hopper3"), uncertainty_set("hopper")):
         assert isinstance(s, UncertaintySetLike)

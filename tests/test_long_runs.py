@@ -112,7 +112,7 @@ def test_memory_plan_refuses_before_allocating(tmp_path, capsys):
 
 def test_memory_plan_counts_the_replay_exactly():
     from expectjax.replay import nbytes
-    from expectjax.toy import PointMass
+    from expectjax.envs.toy import PointMass
     from expectjax.train import make_train
 
     c = config_lib.make(env="pointmass", buffer_size=1000, seeds=3)

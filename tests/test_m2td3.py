@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import Compiled, toy_config
-from expectjax.toy import PointMass
+from expectjax.envs.toy import PointMass
 from expectjax import replay
 from expectjax.algos import m2td3
 
@@ -189,7 +189,7 @@ def fake_env(act_dim=3, bound=1.0):
     two observations, ``act_dim`` actions with control range [-bound, bound], the toy's mass set."""
     from types import SimpleNamespace
 
-    from expectjax.toy import toy_set
+    from expectjax.envs.toy import toy_set
 
     ctrl = np.tile(np.array([[-bound, bound]], np.float32), (act_dim, 1))
     return SimpleNamespace(observation_size=2, action_size=act_dim, uset=toy_set(1), episode_length=50,

@@ -746,7 +746,7 @@ def test_mjx_scores_play_every_policy_at_the_reference(monkeypatch):
     reference omega), and the two differ."""
     from expectjax import cross_engine
     from expectjax.envs import registry
-    from expectjax.toy import PointMass
+    from expectjax.envs.toy import PointMass
 
     asked = []
     env = PointMass(episode_length=20)

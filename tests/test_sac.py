@@ -70,7 +70,7 @@ def test_sac_log_prob_default_is_sb3s_and_exact_is_an_option(form):
     (mean 7, std e^-5) is each form's, and the two differ by ~0.27 nats there (one dimension)."""
     from conftest import toy_config
     from expectjax.algos import make_learner
-    from expectjax.toy import PointMass
+    from expectjax.envs.toy import PointMass
 
     assert toy_config(algo="sac").sac_log_prob == "sb3"
     L = make_learner(toy_config(algo="sac", **({} if form == "sb3" else {"sac_log_prob": "exact"})), PointMass())
@@ -406,7 +406,7 @@ def test_time_outs_bootstrap_in_the_sac_family():
     reset, not the transition's next observation)."""
     from conftest import toy_config
     from expectjax.algos import make_learner
-    from expectjax.toy import PointMass
+    from expectjax.envs.toy import PointMass
     from expectjax.train import make_train
 
     assert not any(make_learner(toy_config(algo=a), PointMass()).timeouts_terminal for a in ("sac", "sac_single", "expectsac"))

@@ -217,7 +217,7 @@ def test_learning_starts_inside_an_iteration_follows_sb3():
     each batched step) iteration 10 takes random actions at its steps 1000, 1004, ..., 1048 and
     the policy's from 1052 on; it learns after it (1100 > 1050, SB3's ``learn``), iteration 9 not."""
     from conftest import toy_config
-    from expectjax.toy import PointMass
+    from expectjax.envs.toy import PointMass
     from expectjax.train import make_train
 
     tr = make_train(toy_config(learning_starts=1050, expl_noise=0.0), PointMass())

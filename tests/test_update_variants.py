@@ -108,7 +108,7 @@ def test_td3_and_sac_draw_new_episodes_omega_the_same_way(algo, dr):
     import jax.numpy as jnp
 
     from expectjax.algos import make_learner
-    from expectjax.toy import PointMass
+    from expectjax.envs.toy import PointMass
 
     env = PointMass()
     L = make_learner(toy_config(algo=algo, dr=dr), env)

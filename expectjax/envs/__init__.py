@@ -11,11 +11,13 @@ load on first use (``envs.Hopper``, ``envs.make``). See docs/envs.md for the def
 set table with its quirks and the solver choice.
 """
 
-from expectjax.envs.records import RECORDS, EnvRecord
-from expectjax.envs.registry import ENV_NAMES, NAMES, SET_NAMES, SOLVER_DEFAULTS, TOY_ENV, TOY_ENVS, make, make_env
+from expectjax.envs.records import JAX_RECORDS, RECORDS, EnvRecord, capabilities
+from expectjax.envs.registry import (ENV_NAMES, SET_NAMES, SOLVER_DEFAULTS, TOY_ENV, TOY_ENVS, make, make_env, register,
+                                     unregister)
 from expectjax.envs.robust import Param, UncertaintySet, UncertaintySetLike, UnknownNameError, uncertainty_set
 
-_LAZY = ("LocomotionEnv", *(r.cls for r in RECORDS))  # the classes: Ant, HalfCheetah, ...
+# the classes (Ant, HalfCheetah, ..., PointMass) and their modules, loaded on first use
+_LAZY = {"LocomotionEnv": "expectjax.envs.locomotion", **{r.cls: r.module for r in RECORDS + JAX_RECORDS}}
 
 __all__ = [
     "ENV_NAMES",
@@ -25,9 +27,13 @@ __all__ = [
     "TOY_ENVS",
     "SOLVER_DEFAULTS",
     "RECORDS",
+    "JAX_RECORDS",
     "EnvRecord",
+    "capabilities",
     "make",
     "make_env",
+    "register",
+    "unregister",
     "uncertainty_set",
     "UncertaintySet",
     "UncertaintySetLike",
@@ -41,7 +47,9 @@ def __getattr__(name):  # PEP 562: the MJX modules load on first use
     import importlib
 
     if name in _LAZY:
-        return getattr(importlib.import_module("expectjax.envs.locomotion"), name)
-    if name in ("locomotion", "mjx_compat"):  # records, registry, robust: imported above
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    if name == "NAMES":  # every env name, registered ones included (registry.register rebinds it)
+        return importlib.import_module("expectjax.envs.registry").NAMES
+    if name in ("locomotion", "mjx_compat", "toy"):  # records, registry, robust: imported above
         return importlib.import_module(f"expectjax.envs.{name}")
     raise AttributeError(f"module 'expectjax.envs' has no attribute {name!r}")

@@ -2,25 +2,30 @@
 env records, :mod:`expectjax.envs.records`).
 
 ``make(name)`` builds any registered env: the five base envs (empty set, D = 0), the 15 set
-names, and the toy ``pointmass`` (:class:`expectjax.toy.PointMass`; ``pointmass2`` / ``pointmass3``: the same
-with a 2-D / 3-D set). :func:`make_env` builds a
-config's env. The names are known without importing MJX (the physics modules are imported
-when an env is built), so parsing and validating a config stays cheap.
+names, and the JAX envs of ``records.JAX_RECORDS``: the toy ``pointmass``
+(:class:`expectjax.envs.toy.PointMass`; ``pointmass2`` / ``pointmass3``: the same with a 2-D /
+3-D set) and any env given to :func:`register`. :func:`make_env` builds a config's env. The
+names are known without importing MJX (the physics modules are imported when an env is built),
+so parsing and validating a config stays cheap. What an env can do is its record's:
+:func:`capabilities`, :func:`names_with`.
 """
 
 from __future__ import annotations
 
+import importlib
 from typing import Any, Callable
 
-from expectjax.envs.records import RECORDS
+from expectjax.envs import records
+from expectjax.envs.records import CAPABILITIES, GYM_REFERENCE, RECORDS, UNCERTAINTY_SET, EnvRecord, capabilities  # noqa: F401
 from expectjax.envs.robust import BASE_ENV_NAMES, SET_NAMES, UnknownNameError, uncertainty_set
 
-__all__ = ["ENV_NAMES", "SET_NAMES", "TOY_ENV", "TOY_ENVS", "NAMES", "REGISTRY", "SOLVER_DEFAULTS", "make", "make_env"]
+__all__ = ["ENV_NAMES", "SET_NAMES", "TOY_ENV", "TOY_ENVS", "NAMES", "REGISTRY", "SOLVER_DEFAULTS", "make", "make_env",
+           "register", "unregister", "capabilities", "names_with", "set_names_of", "UNCERTAINTY_SET", "GYM_REFERENCE",
+           "CAPABILITIES"]
 
 ENV_NAMES: tuple[str, ...] = BASE_ENV_NAMES
-TOY_ENV = "pointmass"  # a seconds-to-compile env for tests and demos (expectjax.toy)
-TOY_SET_DIMS = {TOY_ENV: 1, "pointmass2": 2, "pointmass3": 3}  # the toy with a 1-, 2- and 3-D uncertainty set
-TOY_ENVS = tuple(TOY_SET_DIMS)
+TOY_ENV = "pointmass"  # a seconds-to-compile env for tests and demos (expectjax.envs.toy)
+TOY_ENVS = tuple(r.name for r in records.JAX_RECORDS if r.module == "expectjax.envs.toy")  # its 1-, 2- and 3-D sets
 
 # Constraint-solver settings per env (Newton). The XMLs ask for 100 iterations (PGS 50 for
 # HumanoidStandup) and 50 line-search iterations; under vmap MJX pays for the worst slot of
@@ -66,19 +71,49 @@ def _make_locomotion(name: str, **overrides):
     return ENV_CLASSES[uset.env](uset, **kwargs)
 
 
-def _make_toy(name: str, **overrides):
-    """The point mass; it has no constraint solver, so the solver overrides do not apply to it."""
-    from expectjax.toy import PointMass
-
+def _make_jax(name: str, **overrides):
+    """A JAX env from its record: its class with the record's ``kwargs``. It has no constraint
+    solver, so only ``episode_length`` of the overrides applies to it."""
+    r = records.record_of(name)
     _check_overrides(overrides)
-    return PointMass(**{k: v for k, v in overrides.items() if k == "episode_length"}, set_dim=TOY_SET_DIMS[name])
+    cls = getattr(importlib.import_module(r.module), r.cls)
+    return cls(**{k: v for k, v in overrides.items() if k == "episode_length"}, **r.kwargs)
 
 
 REGISTRY: dict[str, Callable[..., Any]] = {
     **{n: _make_locomotion for n in ENV_NAMES + SET_NAMES},
-    **{n: _make_toy for n in TOY_ENVS},
+    **{r.name: _make_jax for r in records.JAX_RECORDS},
 }
-NAMES: tuple[str, ...] = tuple(REGISTRY)  # every name make() accepts
+NAMES: tuple[str, ...] = tuple(REGISTRY)  # every name make() accepts (register() rebinds it)
+
+
+def names_with(capability: str) -> tuple[str, ...]:
+    """The env names whose record gives ``capability`` (``records.CAPABILITIES``), in NAMES order."""
+    return tuple(n for n in NAMES if capability in capabilities(n))
+
+
+def set_names_of(name: str) -> tuple[str, ...]:
+    """The set names of the MuJoCo env record serving ``name`` (``()`` for a JAX env)."""
+    return tuple(s for s, _ in records.record_of(name).sets)
+
+
+def register(record: EnvRecord) -> EnvRecord:
+    """Adds a JAX env (a plug-in): its record, checked against every other, and its name in
+    :data:`NAMES` (``make`` builds it: ``record.cls`` of ``record.module`` with ``record.kwargs``).
+    Returns the record."""
+    global NAMES
+    records._add(record)
+    REGISTRY[record.name] = _make_jax
+    NAMES = tuple(REGISTRY)
+    return record
+
+
+def unregister(name: str) -> None:
+    """Removes the JAX env ``name`` added by :func:`register`."""
+    global NAMES
+    records._remove(name)
+    del REGISTRY[name]
+    NAMES = tuple(REGISTRY)
 
 
 def make(name: str, **overrides):

@@ -1,5 +1,9 @@
 """A tiny pure-JAX env with the API of :mod:`expectjax.envs`, for fast tests and notebooks.
 
+Registered like any env: its three records (``pointmass``, ``pointmass2``, ``pointmass3``) are
+in :data:`expectjax.envs.records.JAX_RECORDS`, each naming :class:`PointMass` and its
+``set_dim``.
+
 A 1-D point mass that must be pushed to the origin: obs (x, v), action a force in [-1, 1],
 reward ``1 - x**2 - 0.1 a**2`` per step, termination when |x| > 1.5, truncation after
 ``episode_length`` steps. Its one uncertain parameter is the mass (reference 1, set [0.5, 3]).
