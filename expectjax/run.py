@@ -34,9 +34,12 @@ import numpy as np
 from expectjax import config as config_lib
 from expectjax.config import Config
 from expectjax.envs.registry import make_env  # noqa: F401  (also expectjax.run.make_env)
-from expectjax.errors import CheckpointLayoutError, ConfigError, MemoryPlanError, NonFiniteError
+from expectjax.errors import CheckpointLayoutError, ConfigError, NonFiniteError
 from expectjax.io import write_bytes_atomic, write_json_atomic, write_text_atomic
 from expectjax.layout import RunFolder
+from expectjax.memory_plan import plan_memory
+from expectjax.sinks import (ChunkReport, Every, MetricsFile, ProgressBar, StopFlag, StopWithParent, TensorBoard,
+                             finite_or_none, metric_rows)
 
 USAGE = """usage: python -m expectjax.run [key=value ...]   (installed: expectjax-run [key=value ...])
 
@@ -110,190 +113,7 @@ def clear_run_folder(out: Path) -> None:
         shutil.rmtree(out)
 
 
-def _finite_or_none(x: float) -> Optional[float]:
-    return None if not np.isfinite(x) else float(x)
-
-
 STOPPED_EXIT = 75  # EX_TEMPFAIL: stopped on request at a chunk boundary, checkpointed; resume= continues
-
-
-class _StopFlag:
-    """Set by SIGTERM (or the test hook): the training loop stops at its next chunk boundary."""
-
-    requested = False
-
-    @classmethod
-    def handler(cls, signum, frame) -> None:  # noqa: ARG003
-        cls.requested = True
-
-
-def _bytes(tree) -> int:
-    import jax
-
-    return int(sum(np.prod(x.shape) * (8 if str(x.dtype).startswith("key") else x.dtype.itemsize)
-                   for x in jax.tree_util.tree_leaves(tree)))
-
-
-def available_bytes(c: Config) -> tuple[int, str]:
-    """Memory to plan for: memory_limit_gb, else what the device reports, else host RAM."""
-    import jax
-
-    if c.memory_limit_gb is not None:
-        return int(c.memory_limit_gb * 2**30), "memory_limit_gb"
-    try:
-        stats = jax.local_devices()[0].memory_stats() or {}
-    except Exception:
-        stats = {}
-    if "bytes_limit" in stats:
-        return int(stats["bytes_limit"]) - int(stats.get("bytes_in_use", 0)), f"{jax.local_devices()[0].device_kind} free memory"
-    return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")), "host RAM"
-
-
-def plan_memory(c: Config, abstract_state, n_runs: int) -> dict:
-    """The state's exact size (from jax.eval_shape, nothing allocated) plus an estimate of the
-    update's workspace; raises MemoryPlanError if it cannot fit."""
-    replay_b = _bytes(abstract_state.replay)
-    env_b = _bytes(abstract_state.env_state)
-    total_state = _bytes(abstract_state)
-    nets_b = total_state - replay_b - env_b
-    width = sum(c.hidden) + 2 * max(c.hidden)
-    work_b = n_runs * (c.batch_size * width * 4 * 64 + 4 * nets_b // max(n_runs, 1) // 8)
-    estimate = int(1.1 * total_state + work_b)
-    avail, source = available_bytes(c)
-    plan = {"estimate_bytes": estimate, "replay_bytes": replay_b, "networks_and_optimiser_bytes": nets_b,
-            "env_state_bytes": env_b, "workspace_bytes": work_b, "available_bytes": avail, "available_source": source}
-    if estimate > 0.9 * avail:
-        gib = 2**30
-        raise MemoryPlanError(
-            f"estimated memory {estimate / gib:.2f} GiB (replay buffers {replay_b / gib:.2f}, networks and "
-            f"optimisers {nets_b / gib:.2f}, env states {env_b / gib:.2f}, workspace {work_b / gib:.2f}) exceeds 90% of "
-            f"the {avail / gib:.2f} GiB available ({source}) for {n_runs} runs; lower the runs per program "
-            f"(seeds, alpha), buffer_size, num_envs or hidden"
-        )
-    return plan
-
-
-# ------------------------------------------------------------------------------ the run loop's sinks
-@dataclasses.dataclass(frozen=True)
-class ChunkReport:
-    """What one chunk hands to the sinks (after the host sync and the NaN guard)."""
-
-    step: int  # env steps per run after the chunk
-    prev_step: int  # ... before it
-    final: bool  # the run's last chunk
-    rows: list  # one dict per run: step, run, seed, alpha, time and every metric of the chunk (lists for vectors)
-    steps_per_s: float  # env steps per second over all runs, this session
-    mean_return: Optional[float]  # the mean over runs of each run's last finite episode return
-
-
-def metric_rows(specs, m: dict, step: int, elapsed: float) -> list:
-    """One row per run from the chunk's metrics (every key the algorithm returns but the guard's)."""
-    rows = []
-    for s in specs:
-        row = {"step": step, "run": s.index, "seed": s.seed, "alpha": s.alpha, "time": elapsed}
-        for k, v in m.items():
-            if k == "finite":
-                continue
-            v = np.asarray(v[s.index])
-            row[k] = v.tolist() if v.ndim else _finite_or_none(float(v))
-        rows.append(row)
-    return rows
-
-
-class Sink:
-    """A consumer of chunk reports; ``close`` runs once after the loop (also on an error)."""
-
-    def __call__(self, report: ChunkReport) -> None:
-        raise NotImplementedError
-
-    def close(self) -> None:
-        pass
-
-
-class MetricsFile(Sink):
-    """metrics.jsonl: one line per (chunk, run)."""
-
-    def __init__(self, path: Path):
-        self.f = open(path, "a")
-
-    def __call__(self, report):
-        for row in report.rows:
-            self.f.write(json.dumps(row) + "\n")
-        self.f.flush()
-
-    def close(self):
-        self.f.close()
-
-
-class TensorBoard(Sink):
-    """Every scalar metric as ``RUN/name``; a vector metric as ``RUN/name/i`` per component
-    (flattened), whatever the algorithm logs."""
-
-    SKIP = ("step", "run", "seed", "alpha", "time")
-
-    def __init__(self, folder: Path):
-        from tensorboardX import SummaryWriter
-
-        self.writer = SummaryWriter(str(folder))
-
-    def __call__(self, report):
-        for row in report.rows:
-            name = f"seed{row['seed']}" + ("" if row["alpha"] is None else f"_alpha{row['alpha']:g}")
-            for k, v in row.items():
-                if k in self.SKIP or v is None:
-                    continue
-                if isinstance(v, list):
-                    flat = np.asarray(v, np.float64).ravel()
-                    if flat.size > 1:
-                        for i, x in enumerate(flat):
-                            if np.isfinite(x):
-                                self.writer.add_scalar(f"{name}/{k}/{i}", float(x), report.step)
-                    continue
-                self.writer.add_scalar(f"{name}/{k}", v, report.step)
-
-    def close(self):
-        self.writer.close()
-
-
-class ProgressBar(Sink):
-    def __init__(self, total: int, initial: int, n_runs: int, desc: str):
-        from tqdm.auto import tqdm
-
-        self.bar = tqdm(total=total, initial=initial, unit="step", desc=desc, dynamic_ncols=True)
-        self.last = initial
-
-    def __call__(self, report):
-        self.bar.update(report.step - self.last)
-        self.last = report.step
-        self.bar.set_postfix({"steps/s": f"{report.steps_per_s:,.0f}",
-                              "return": "-" if report.mean_return is None else f"{report.mean_return:.1f}"}, refresh=False)
-
-    def close(self):
-        self.bar.close()
-
-
-class Every(Sink):
-    """Calls ``fn(step)`` at the chunk boundary reaching each multiple of ``every`` env steps,
-    except after the last chunk (the final evaluation and checkpoint are the run's own)."""
-
-    def __init__(self, every: int, fn):
-        self.every, self.fn = every, fn
-
-    def __call__(self, report):
-        if report.step // self.every > report.prev_step // self.every and not report.final:
-            self.fn(report.step)
-
-
-class StopWithParent(Sink):
-    """EXPECTJAX_STOP_WITH_PARENT=PID (set by experiments/reproduce.py): once this process is
-    orphaned (its parent is no longer PID), stop at the chunk boundary as on SIGTERM."""
-
-    def __init__(self, pid: int):
-        self.pid = pid
-
-    def __call__(self, report):
-        if os.getppid() != self.pid:
-            _StopFlag.requested = True
 
 
 class Session:
@@ -452,7 +272,7 @@ class Session:
                                      mean_return=float(np.nanmean(last_return)) if np.isfinite(last_return).any() else None)
                 for sink in sinks:
                     sink(report)
-                if _StopFlag.requested and self.it < total_iters:  # SIGTERM: stop at this chunk boundary
+                if StopFlag.requested and self.it < total_iters:  # SIGTERM: stop at this chunk boundary
                     stopped = True
                     break
         finally:
@@ -468,7 +288,7 @@ class Session:
             "wall_s": round(wall, 2),
             "first_chunk_s (compile + 1 chunk)": round((t_compiled or time.time()) - t0, 2),
             "env_steps_per_s_total": round(done_steps * len(specs) / max(wall, 1e-9), 1),
-            "final_return": {s.name: _finite_or_none(last_return[s.index]) for s in specs},
+            "final_return": {s.name: finite_or_none(last_return[s.index]) for s in specs},
             "memory_plan": self.memory_plan,
             "compile_cache": compile_cache.stats(),
             **({"stopped_at_step": self.it * c.train_freq} if stopped else {}),
@@ -510,9 +330,9 @@ class Session:
         with open(self.folder.evals, "a") as f:
             for s in self.specs:
                 row = {"step": step, "run": s.index, "seed": s.seed, "alpha": s.alpha,
-                       "nominal": _finite_or_none(nominal[s.index]),
-                       "worst": None if grid is None else _finite_or_none(grid["worst"][s.index]),
-                       "average": None if grid is None else _finite_or_none(grid["average"][s.index]),
+                       "nominal": finite_or_none(nominal[s.index]),
+                       "worst": None if grid is None else finite_or_none(grid["worst"][s.index]),
+                       "average": None if grid is None else finite_or_none(grid["average"][s.index]),
                        "value_bias": evaluate.summarize_value(nom_stats[s.index], c.gamma, self.evaluator().episode_length,
                                                               c.algo)}
                 f.write(json.dumps(row) + "\n")
@@ -609,8 +429,8 @@ def _resume_config(argv: list[str]) -> tuple[Config, Path]:
 def main(argv: Sequence[str] | None = None) -> int:
     """The CLI. SIGTERM from here on (setup and compile included) stops the training at its next
     chunk boundary (module docstring); during the final evaluation it lets the evaluation finish."""
-    _StopFlag.requested = False
-    previous = signal.signal(signal.SIGTERM, _StopFlag.handler) if _main_thread() else None
+    StopFlag.requested = False
+    previous = signal.signal(signal.SIGTERM, StopFlag.handler) if _main_thread() else None
     try:
         return _main(argv)
     finally:

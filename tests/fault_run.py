@@ -16,12 +16,12 @@ import os
 import signal
 import sys
 
-from expectjax import run
+from expectjax import run, sinks
 
 FLAGS = ("--kill-after", "--stop-after")
 
 
-class StopAfterChunks(run.Sink):
+class StopAfterChunks(sinks.Sink):
     """A stop request after this many chunks, as SIGTERM's handler makes it."""
 
     def __init__(self, n: int):
@@ -30,10 +30,10 @@ class StopAfterChunks(run.Sink):
     def __call__(self, report):
         self.seen += 1
         if self.seen >= self.n:
-            run._StopFlag.requested = True
+            sinks.StopFlag.requested = True
 
 
-class KillAfterChunks(run.Sink):
+class KillAfterChunks(sinks.Sink):
     """SIGKILL after this many chunks, as a crash."""
 
     def __init__(self, n: int):

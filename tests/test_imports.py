@@ -141,3 +141,38 @@ def test_parsing_a_config_starts_no_backend_and_imports_no_mjx():
                          timeout=120)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.strip() == "False []", res.stdout
+
+
+# The layers of the package, bottom up: a module imports only from its own layer or below, so no
+# import points up the house (a leaf reads neither the config nor the algorithm registry, the
+# core no shell). A new module must be placed here (the test names a module it does not know).
+LAYERS = (
+    ("leaves", {"expectjax", "expectjax._mjx_import", "expectjax.xla_flags", "expectjax.errors", "expectjax.io",
+                "expectjax.layout", "expectjax.choices", "expectjax.keys", "expectjax.losses", "expectjax.replay",
+                "expectjax.compile_cache", "expectjax.plots", "expectjax.theory", "expectjax.theory.tabular",
+                "expectjax.bandit", "expectjax.networks", "expectjax.memory_plan", "expectjax.sinks"}),
+    ("envs and devices", {"expectjax.envs", "expectjax.envs.records", "expectjax.envs.robust", "expectjax.envs.mjx_compat",
+                          "expectjax.envs.locomotion", "expectjax.envs.toy", "expectjax.envs.registry",
+                          "expectjax.checkpoint", "expectjax.sharding"}),
+    ("algorithms", {"expectjax.algos", "expectjax.algos.base", "expectjax.algos.collector", "expectjax.algos.td3",
+                    "expectjax.algos.m2td3", "expectjax.algos.sac", "expectjax.mujoco_c"}),
+    ("config and the loop", {"expectjax.config", "expectjax.train"}),
+    ("evaluation and help", {"expectjax.evaluate", "expectjax.cross_engine", "expectjax.helptext"}),
+    ("the shell", {"expectjax.run"}),
+)
+
+
+def test_every_module_has_a_layer_and_no_import_points_up():
+    g = import_graph()
+    level = {m: i for i, (_, mods) in enumerate(LAYERS) for m in mods}
+    assert set(g) == set(level), f"modules without a layer: {sorted(set(g) - set(level))}; gone: {sorted(set(level) - set(g))}"
+    up = [f"{m} ({LAYERS[level[m]][0]}) imports {t} ({LAYERS[level[t]][0]})"
+          for m, targets in g.items() for t in sorted(targets) if level[t] > level[m]]
+    assert not up, "imports pointing up the house:\n" + "\n".join(up)
+
+
+def test_the_leaves_read_neither_the_config_nor_the_registry():
+    g = import_graph()
+    above = {"expectjax.config", "expectjax.algos", "expectjax.train", "expectjax.run", "expectjax.evaluate"}
+    for m in sorted(LAYERS[0][1] | LAYERS[1][1]):
+        assert not g[m] & above, (m, sorted(g[m] & above))
