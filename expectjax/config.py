@@ -21,7 +21,6 @@ from expectjax import algos as algos_lib
 from expectjax import keys as keys_lib
 from expectjax.choices import INITS  # initial layer weights (expectjax.networks)
 from expectjax.envs import registry as env_registry
-from expectjax.envs.registry import TOY_ENV  # noqa: F401  (expectjax.envs.toy.PointMass, registered like any env)
 from expectjax.errors import ConfigError
 from expectjax.keys import key
 
@@ -414,9 +413,6 @@ def enumerated_keys() -> dict[str, tuple[str, ...]]:
 def reference_preset(entry: algos_lib.Entry) -> dict[str, Any]:
     """The overrides of ``entry``'s reference preset (its names' default)."""
     return _REFERENCE_PRESETS[entry.default_preset]()
-
-
-DEFAULT_ALPHA = algos_lib.DEFAULT_ALPHA
 
 
 def run_alphas(c: Config) -> tuple[Optional[float], ...]:

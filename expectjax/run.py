@@ -63,7 +63,7 @@ def _help() -> str:
 class RunSpec:
     index: int
     seed: int
-    alpha: Optional[float]
+    alpha: Optional[float]  # the family's swept value (Entry.sweep: alpha), None for an algo without a sweep
 
     @property
     def name(self) -> str:
@@ -116,6 +116,13 @@ def clear_run_folder(out: Path) -> None:
 STOPPED_EXIT = 75  # EX_TEMPFAIL: stopped on request at a chunk boundary, checkpointed; resume= continues
 
 
+def _rows(tree, idx):
+    """Rows ``idx`` of every leaf of a per-run pytree (the hyperparameters; padding repeats rows)."""
+    import jax
+
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[idx], tree)
+
+
 class Session:
     """Everything impure of one invocation: the compiled program, the loop, the files."""
 
@@ -132,20 +139,22 @@ class Session:
         self.env = make_env(c)
         self.trainer = make_train(c, self.env)
         keys = jnp.stack([jax.random.key(s.seed) for s in self.specs])
-        alphas = jnp.asarray([0.5 if s.alpha is None else s.alpha for s in self.specs], jnp.float32)
+        hyper = self.trainer.hyper([s.alpha for s in self.specs])  # one row per run; {} without a sweep
         init = jax.vmap(self.trainer.init)
+
         # --- sharding (docs/sharding.md): the runs, padded to a multiple of the devices by repeating
         # the last one, are split over a mesh; rows >= len(specs) are padding and never reported
         self.mesh = sharding.make_mesh(c.devices)
         self.pad = sharding.pad_index(len(self.specs), self.mesh.size)  # row -> real run
         self.is_main = jax.process_index() == 0  # only process 0 writes files
         per_dev = len(self.pad) // self.mesh.size  # the memory plan is per device
-        self.memory_plan = plan_memory(c, jax.eval_shape(init, keys[self.pad[:per_dev]], alphas[self.pad[:per_dev]]), per_dev)
+        self.memory_plan = plan_memory(c, jax.eval_shape(init, keys[self.pad[:per_dev]], _rows(hyper, self.pad[:per_dev])),
+                                       per_dev)
         self.memory_plan.update(devices=self.mesh.size, runs_padded=len(self.pad), runs_per_device=per_dev)
-        self._abstract = (init, keys, alphas)
+        self._abstract = (init, keys, hyper)
         self._chunk = sharding.sharded_chunk(self.trainer, self.mesh)
         self.state = sharding.sharded_init(self.trainer, self.mesh)(
-            np.asarray(jax.random.key_data(keys))[self.pad], np.asarray(alphas)[self.pad])
+            np.asarray(jax.random.key_data(keys))[self.pad], _rows(hyper, self.pad))
         self._shardings = jax.tree_util.tree_map(lambda x: x.sharding, self.state)  # what restore() gives back
         # --- end sharding
         self.it = 0
@@ -161,11 +170,11 @@ class Session:
 
         from expectjax import sharding
 
-        init, keys, alphas = self._abstract
+        init, keys, hyper = self._abstract
         idx = np.minimum(np.arange(rows), len(self.specs) - 1)
         sh = NamedSharding(self.mesh, PartitionSpec()) if replicated else sharding.row_sharding(self.mesh)
         return jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sh),
-                                      jax.eval_shape(init, keys[idx], alphas[idx]))
+                                      jax.eval_shape(init, keys[idx], _rows(hyper, idx)))
 
     # ------------------------------------------------------------------ checkpoints
     def open_checkpoints(self):

@@ -7,7 +7,7 @@ inside the chunk (runs are independent; the unbatched ``it0`` / ``n_iters`` are 
 ``tests/test_sharding.py`` checks the compiled HLO has no collective at all.
 
 Padding: a run count that the device count does not divide is padded up to
-:func:`pad_count` by repeating the last run (its key and alpha, :func:`pad_index`); padded runs
+:func:`pad_count` by repeating the last run (its key and hyperparameters, :func:`pad_index`); padded runs
 train like the others and are dropped from every result (metrics rows, params, evals). The
 checkpoints hold the padded state; their meta records ``runs_padded`` so that a resume on a
 different device count re-pads instead of failing.
@@ -221,18 +221,19 @@ def shard_state(state: Any, mesh: Mesh) -> Any:
 
 # ---------------------------------------------------------------------------- programs
 def sharded_init(trainer, mesh: Mesh) -> Callable:
-    """``(key_data (R, ...), alphas (R,)) -> TrainState`` of R runs (R a multiple of the mesh size),
-    each device initialising its own rows: ``shard_map`` of ``vmap(trainer.init)``. The inputs
-    may be host arrays (same value on every process); keys are ``jax.random.key_data`` of keys of
-    the default implementation."""
+    """``(key_data (R, ...), hyper) -> TrainState`` of R runs (R a multiple of the mesh size),
+    each device initialising its own rows: ``shard_map`` of ``vmap(trainer.init)``. ``hyper`` is
+    the runs' hyperparameter pytree (``Trainer.hyper``), every leaf with the leading runs axis
+    (``{}`` for an algo without a sweep). The inputs may be host arrays (same value on every
+    process); keys are ``jax.random.key_data`` of keys of the default implementation."""
 
-    def local(key_data, alphas):
-        return jax.vmap(trainer.init)(jax.random.wrap_key_data(key_data), alphas)
+    def local(key_data, hyper):
+        return jax.vmap(trainer.init)(jax.random.wrap_key_data(key_data), hyper)
 
     f = jax.jit(shard_map(local, mesh, in_specs=(P(AXIS), P(AXIS)), out_specs=P(AXIS)))
 
-    def init(key_data, alphas):
-        return f(shard_rows(key_data, mesh), shard_rows(np.asarray(alphas, np.float32), mesh))
+    def init(key_data, hyper):
+        return f(shard_rows(key_data, mesh), jax.tree_util.tree_map(lambda x: shard_rows(np.asarray(x), mesh), hyper))
 
     return init
 

@@ -1,8 +1,10 @@
 """The training loop shared by every algorithm, as pure functions.
 
-``make_train(config, env)`` returns a :class:`Trainer` whose ``init(key, alpha)`` and
+``make_train(config, env)`` returns a :class:`Trainer` whose ``init(key, hyper)`` and
 ``chunk(state, it0, n_iters)`` are pure: no I/O, no globals, no PRNGKey made inside. A run is
-(seed, alpha); ``jax.jit(jax.vmap(trainer.chunk, in_axes=(0, None, None)))`` trains many runs in
+(seed, hyper), ``hyper`` the run's hyperparameter pytree (``Trainer.hyper``: the family's swept
+value, ``{"alpha": a}`` for expectrl and expectsac, ``{}`` for an algo without a sweep);
+``jax.jit(jax.vmap(trainer.chunk, in_axes=(0, None, None)))`` trains many runs in
 one compiled program, every env slot of every run stepping in one batched physics call.
 
 The algorithm is a :class:`~expectjax.algos.base.Learner` from the registry
@@ -58,7 +60,7 @@ class Trainer:
     config: Config
     env: Any
     learner: Learner
-    init: Callable  # (key, alpha) -> TrainState
+    init: Callable  # (key, hyper) -> TrainState; hyper: the run's hyperparameter pytree (Trainer.hyper)
     chunk: Callable  # (state, it0, n_iters) -> (state, metrics dict)
     iteration: Callable  # (state, it) -> (state, metrics dict of sums)
     collect_step: Callable  # (state, (key, warmup)) -> (state, (transition, return_sum, n_done)): one batched env step
@@ -77,6 +79,11 @@ class Trainer:
     def critic(self):
         """The critic network module (flax), where the algorithm has one (``Learner.parts.critic``)."""
         return getattr(self.learner.parts, "critic", None)
+
+    def hyper(self, values) -> dict:
+        """The hyperparameter pytree of runs whose swept values are ``values`` (one per run, a
+        leading runs axis; None for an algo without a sweep): ``init``'s second argument, vmapped."""
+        return algos_lib.hyperparams(self.config, values)
 
     @property
     def iters_total(self) -> int:
@@ -98,9 +105,9 @@ def make_train(config: Config, env) -> Trainer:
     if c.batched_resets and L.omega_needs_state:
         raise ValueError(f"batched_resets=true needs reset omegas that do not read the learner state; algo={c.algo}'s do")
 
-    def init(key, alpha) -> TrainState:
+    def init(key, hyper) -> TrainState:
         k_actor, k_critic, k_env, k_slots, key = jax.random.split(key, 5)
-        ls = L.init(jnp.stack([k_actor, k_critic]), alpha)
+        ls = L.init(jnp.stack([k_actor, k_critic]), hyper)
         slots = L.init_slots(ls, k_slots, N)
         reset_key = jax.random.fold_in(k_env, 1) if L.fixed_reset else None
         return TrainState(

@@ -79,8 +79,8 @@ class Compiled:
 
     def start(self, seeds, alphas=None):
         keys = jnp.stack([jax.random.key(s) for s in seeds])
-        alphas = jnp.asarray(alphas if alphas is not None else [0.5] * len(seeds), jnp.float32)
-        return self.init(keys, alphas)
+        alphas = alphas if alphas is not None else [0.5] * len(seeds)
+        return self.init(keys, self.trainer.hyper(alphas))
 
 
 @pytest.fixture(scope="session")

@@ -348,7 +348,7 @@ def test_update_probe_floor_counts_float32_master_weights_under_bfloat16_compute
         c = toy_config(algo="expectrl", compute_dtype=dtype)
         tr = make_train(c, PointMass())
         keys = jnp.stack([jax.random.key(s) for s in range(2)])
-        st = jax.eval_shape(jax.vmap(tr.init), keys, jnp.full((2,), 0.3, jnp.float32))
+        st = jax.eval_shape(jax.vmap(tr.init), keys, tr.hyper([0.3, 0.3]))
         got[dtype] = floor_bytes_per_grad_step(st.learner, 2, c.policy_delay)
     n_c, n_a = (sum(x.size for x in jax.tree_util.tree_leaves(t)) // 2 for t in (st.learner.critic, st.learner.actor))
     want = int(4 * (8 * n_c + (n_c + n_a) + (8 * n_a + 3 * (n_a + n_c)) / c.policy_delay))

@@ -20,7 +20,7 @@ def test_replay_buffer_is_updated_in_place_and_never_copied(program):
     tr = make_train(toy_config(algo="expectrl", buffer_size=BUFFER), PointMass())
     keys = jnp.stack([jax.random.key(s) for s in range(2)])
     init = jax.jit(jax.vmap(tr.init))
-    state = jax.eval_shape(init, keys, jnp.full((2,), 0.3))
+    state = jax.eval_shape(init, keys, tr.hyper([0.3, 0.3]))
     if program.startswith("jit"):
         chunk = jax.jit(jax.vmap(tr.chunk, in_axes=(0, None, None)), donate_argnums=0)
     else:  # what expectjax.run compiles (one device here)

@@ -200,7 +200,7 @@ def _learner(env, **kw):
     from expectjax.algos import make_learner
 
     L = make_learner(toy_config(algo=kw.pop("algo", "m2td3"), **kw), env)
-    return L, L.init(jax.random.split(jax.random.key(0)), 0.5)
+    return L, L.init(jax.random.split(jax.random.key(0)), {})
 
 
 def test_exploration_noise_is_one_scalar_per_step_added_to_every_dimension():
@@ -292,7 +292,7 @@ def _collect(config, n_steps=130):
     tr = make_train(config, PointMass())
 
     def run(key):
-        ts = tr.init(key, jnp.float32(0.5))
+        ts = tr.init(key, {})
         xs = (jax.random.split(jax.random.key(1), n_steps), jnp.ones((n_steps,), bool))
         return ts.env_state.obs, jax.lax.scan(tr.collect_step, ts, xs)[1][0]
 

@@ -414,7 +414,7 @@ def test_time_outs_bootstrap_in_the_sac_family():
 
     def run(key):
         xs = (jax.random.split(jax.random.key(1), 130), jnp.ones((130,), bool))
-        return jax.lax.scan(tr.collect_step, tr.init(key, jnp.float32(0.5)), xs)[1][0]
+        return jax.lax.scan(tr.collect_step, tr.init(key, {}), xs)[1][0]
 
     t = jax.device_get(jax.jit(run)(jax.random.key(0)))
     obs, nobs, term = np.asarray(t.obs), np.asarray(t.next_obs), np.asarray(t.term)

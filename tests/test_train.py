@@ -221,7 +221,7 @@ def test_learning_starts_inside_an_iteration_follows_sb3():
     from expectjax.train import make_train
 
     tr = make_train(toy_config(learning_starts=1050, expl_noise=0.0), PointMass())
-    ts = tr.init(jax.random.key(0), jnp.float32(0.5))
+    ts = tr.init(jax.random.key(0), {"alpha": jnp.float32(0.5)})
     iteration = jax.jit(tr.iteration)
     for it, n_random, learns in [(9, 100, 0.0), (10, 13 * 4, 1.0)]:
         after, m = iteration(ts, it)

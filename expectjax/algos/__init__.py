@@ -29,7 +29,7 @@ from expectjax.envs.records import UNCERTAINTY_SET
 from expectjax.keys import key
 
 __all__ = ["Entry", "Sweep", "REGISTRY", "NAMES", "get", "field_classes", "make_learner", "register", "unregister",
-           "on_change", "sweep_values", "head_alphas", "critic_label", "AutoKeys", "M2TD3Keys", "SACKeys"]
+           "on_change", "sweep_values", "hyperparams", "head_alphas", "critic_label", "AutoKeys", "M2TD3Keys", "SACKeys"]
 
 
 def _no_check(c: Any) -> None:
@@ -361,6 +361,18 @@ def sweep_values(c) -> tuple[Optional[float], ...]:
     ``(None,)``: one group, no swept hyperparameter."""
     e = get(c.algo)
     return e.sweep.values(c) if e.sweeps(c.algo) else (None,)
+
+
+def hyperparams(c, values) -> dict:
+    """The per-run hyperparameter pytree of config ``c``'s learner (``Learner.init``'s second
+    argument, stacked over runs): ``{sweep.key: float32 (R,)}`` from each run's swept value, or
+    ``{}`` for an algo without a sweep (``values`` are then None and carry nothing)."""
+    import numpy as np
+
+    e = get(c.algo)
+    if not e.sweeps(c.algo):
+        return {}
+    return {e.sweep.key: np.asarray(list(values), np.float32)}
 
 
 def head_alphas(c) -> Optional[tuple]:

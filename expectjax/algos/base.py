@@ -7,7 +7,10 @@ iteration schedule, chunks and their metrics. The learner owns the rest, as Brax
 (acting shared, networks and losses per agent):
 
 =================  ==========================================================================
-``init``           ``(keys (2,), alpha) -> ls``: the learner state (networks, optimisers, ...)
+``init``           ``(keys (2,), hyper) -> ls``: the learner state (networks, optimisers, ...);
+                   ``hyper`` is the run's hyperparameter pytree, ``{key: value}`` of the
+                   family's sweep (``expectjax.algos.Sweep``: ``{"alpha": a}`` for expectrl and
+                   expectsac), ``{}`` for an algo without one; the learner reads its own
 ``init_slots``     ``(ls, key, n) -> slots``: per-env-slot state, leading axis n (e.g. the
                    bandit arm of each slot's running episode; ``()`` if none)
 ``explore``        ``(ls, slots, obs (n, O), key) -> act (n, A)``: the acting policy after the

@@ -220,7 +220,7 @@ def make(config, env) -> Learner:
     def q1(critic_params, obs, a, omega):
         return q(jax.tree_util.tree_map(lambda x: x[0], critic_params), obs, a, omega)
 
-    def init(keys, alpha) -> LearnerState:
+    def init(keys, hyper) -> LearnerState:  # no sweep: hyper is {}
         k_actor, k_critic = keys[0], keys[1]
         k_critic, k_logits = jax.random.split(k_critic)
         dummy_obs = jnp.zeros((obs_dim,), jnp.float32)

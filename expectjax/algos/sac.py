@@ -319,8 +319,8 @@ def make(config, env) -> Learner:
     uset = env.uset
     zero_head = jnp.zeros((), jnp.int32)
 
-    def init(keys, alpha) -> LearnerState:
-        return up.init(keys, obs_dim, alpha)
+    def init(keys, hyper) -> LearnerState:
+        return up.init(keys, obs_dim, hyper.get("alpha", 0.5))  # the sweep's (expectsac); L2 critics: unused
 
     def explore(ls: LearnerState, slots, obs, key):
         return up.sample(ls.actor, obs, key)[0]

@@ -98,7 +98,7 @@ def make(config, env) -> Learner:
         heads, p = jax.vmap(lambda k: bandit_lib.draw(b, k))(jax.random.split(key, n))
         return heads.astype(jnp.int32), p
 
-    def init(keys, alpha) -> LearnerState:
+    def init(keys, hyper) -> LearnerState:
         k_actor, k_critic = keys[0], keys[1]
         dummy_obs = jnp.zeros((obs_dim,), jnp.float32)
         dummy_act = jnp.zeros((act_dim,), jnp.float32)
@@ -107,7 +107,7 @@ def make(config, env) -> Learner:
         if c.algo == "auto":
             alphas = jnp.asarray(c.arms, jnp.float32)
         else:
-            alphas = jnp.full((1,), alpha, jnp.float32)
+            alphas = jnp.full((1,), hyper.get("alpha", 0.5), jnp.float32)  # the sweep's (expectrl); L2 critics: unused
         return LearnerState(
             actor=actor_params,
             critic=critic_params,

@@ -50,7 +50,7 @@ def _train_programs(env_name: str, runs: int, num_envs: int, iters: int, hidden,
     env = make_env(c)
     tr = make_train(c, env)
     keys = jnp.stack([jax.random.key(s) for s in range(runs)])
-    alphas = jnp.full((runs,), 0.3, jnp.float32)
+    alphas = tr.hyper([0.3] * runs)  # the runs' hyperparameter pytree (Trainer.hyper)
     init = jax.jit(jax.vmap(tr.init))
     chunk = jax.jit(jax.vmap(tr.chunk, in_axes=(0, None, None)), donate_argnums=0)
     return c, init, chunk, keys, alphas
@@ -107,7 +107,7 @@ def bench_eval(env_name: str, points: int, episodes: int, hidden, chunk: int | N
     c = config_lib.make(env=env_name, algo="expectrl", hidden=hidden, progress=False)
     env = make_env(c)
     tr = make_train(c, env)
-    st = jax.jit(tr.init)(jax.random.key(0), jnp.float32(0.3))
+    st = jax.jit(tr.init)(jax.random.key(0), {"alpha": jnp.float32(0.3)})
     ppd = round(points ** (1 / max(len(env.uset.reference), 1)))
     ev = evaluate.make_evaluator(env, evaluate.policy_fn(tr))
     if params_path:  # a trained policy: episodes last as long as they do in real use

@@ -73,7 +73,7 @@ def time_ours(env, seeds: int, steps: int, num_envs: int, hidden, compile_only: 
                         hidden=hidden, progress=False, tensorboard=False)
     tr = make_train(c, env)
     keys = jnp.stack([jax.random.key(s) for s in range(seeds)])
-    alphas = jnp.full((seeds,), 0.5)
+    alphas = tr.hyper([None] * seeds)  # td3 sweeps nothing: {}
     init = jax.jit(jax.vmap(tr.init))
     chunk = jax.jit(jax.vmap(tr.chunk, in_axes=(0, None, None)), donate_argnums=0)
     n_it = steps // c.train_freq

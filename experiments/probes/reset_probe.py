@@ -73,7 +73,7 @@ def probe(env_name: str, runs: int, num_envs: int, steps: int, hidden, repeats: 
     env = make_env(c)
     tr = make_train(c, env)
     keys = jnp.stack([jax.random.key(s) for s in range(runs)])
-    state = jax.jit(jax.vmap(tr.init))(keys, jnp.full((runs,), 0.3, jnp.float32))
+    state = jax.jit(jax.vmap(tr.init))(keys, tr.hyper([0.3] * runs))
     template = jax.tree_util.tree_map(lambda x: x[0, 0], state.env_state)  # one slot's state, run 0
     cols = {"step": make_collector(env, tr.learner, num_envs),
             "no_reset": make_collector(_ConstantReset(env, template), tr.learner, num_envs)}
@@ -122,7 +122,7 @@ def train_pair(env_name: str, runs: int, num_envs: int, iters: int, hidden, repe
         keys = jnp.stack([jax.random.key(s) for s in range(runs)])
         init, chunk = jax.jit(jax.vmap(tr.init)), jax.jit(jax.vmap(tr.chunk, in_axes=(0, None, None)))
         t0 = time.perf_counter()
-        st, _ = chunk(init(keys, jnp.full((runs,), 0.3, jnp.float32)), 0, 1)
+        st, _ = chunk(init(keys, tr.hyper([0.3] * runs)), 0, 1)
         jax.block_until_ready(st)
         row[f"batched_resets_{b}_compile_s"] = round(time.perf_counter() - t0, 1)
         times = []

@@ -78,7 +78,7 @@ def probe(env_name: str, runs: int, hidden, extra: dict, repeats: int) -> dict:
     env = make_env(c)
     tr = make_train(c, env)
     keys = jnp.stack([jax.random.key(s) for s in range(runs)])
-    alphas = jnp.full((runs,), 0.3, jnp.float32)
+    alphas = tr.hyper([0.3] * runs)  # the runs' hyperparameter pytree (Trainer.hyper)
 
     def fill(ts, key):
         r = ts.replay
