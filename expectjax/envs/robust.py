@@ -58,7 +58,7 @@ class UncertaintySetLike(Protocol):
     """What training and evaluation use of an env's uncertainty set (``env.uset``).
 
     Met by :class:`UncertaintySet` (the benchmark's sets) and by the toy env's
-    :class:`expectjax.toy.ToySet`. ``D`` is the number of parameters (0: no set).
+    :class:`expectjax.envs.toy.ToySet`. ``D`` is the number of parameters (0: no set).
     """
 
     name: str  # the set's name ("hopper3"; a base env's empty set: the env name)
