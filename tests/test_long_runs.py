@@ -118,7 +118,7 @@ def test_memory_plan_counts_the_replay_exactly():
     c = config_lib.make(env="pointmass", buffer_size=1000, seeds=3)
     tr = make_train(c, PointMass())
     abstract = jax.eval_shape(jax.vmap(tr.init), jnp.stack([jax.random.key(i) for i in range(3)]),
-                              tr.hyper([None] * 3))
+                              tr.hyper([0.3] * 3))
     from expectjax.memory_plan import plan_memory
 
     plan = plan_memory(c, abstract, 3)
