@@ -312,7 +312,7 @@ def validate(c: Config) -> None:
         raise ConfigError(f"hidden must list positive layer widths, e.g. hidden=400,300; got {c.hidden}")
     if c.dr and env_registry.UNCERTAINTY_SET not in env_registry.capabilities(c.env):
         sets = env_registry.set_names_of(c.env)
-        hint = f" (e.g. env={sets[0]}..{sets[-1][len(c.env):]})" if sets else ""
+        hint = f" (e.g. env={sets[0]}..{sets[-1]})" if sets else ""
         raise ConfigError(
             f"dr=true needs a robust set{hint}: env={c.env!r} has no uncertainty set; "
             f"accepted: {', '.join(env_registry.names_with(env_registry.UNCERTAINTY_SET))}"
