@@ -160,15 +160,16 @@ def validate_args(a: EvalArgs) -> None:
 
 
 def check_c_engine(env_name, engine: str) -> None:
-    """engine=mujoco / both needs an env with a Gymnasium v4 counterpart (not the toy)."""
+    """engine=mujoco / both needs an env with a Gymnasium v4 counterpart (not the toy): its
+    record's capability."""
+    from expectjax.envs import records
     from expectjax.mujoco_c import GYM_IDS
-    from expectjax.envs.robust import UnknownNameError, uncertainty_set
 
     try:
-        base = uncertainty_set(str(env_name)).env
-    except UnknownNameError:
-        base = None
-    if base not in GYM_IDS:
+        ok = records.GYM_REFERENCE in records.capabilities(str(env_name))
+    except KeyError:
+        ok = False
+    if not ok:
         raise EvalError(f"engine={engine} needs a MuJoCo env ({', '.join(GYM_IDS)} or one of their sets); "
                         f"this run's env is {env_name!r}")
 
@@ -228,11 +229,12 @@ def load_run_folder(folder) -> LoadedRuns:
 
 def bandit_heads(config) -> Optional[int]:
     """How many policy heads a run of ``config`` chooses among at evaluation (``auto_eval=``):
-    AutoExpectRL's, one per arm; None for an algorithm with one policy per run.
+    AutoExpectRL's, one per arm; None for an algorithm with one policy per run. The family's
+    registry entry says (``expectjax.algos.head_alphas``)."""
+    from expectjax import algos as algos_lib
 
-    The one per-family fact the evaluation needs, derived here from the config (the count is
-    :func:`expectjax.algos.td3.n_heads`'s) until the algorithm registry holds it."""
-    return len(config.arms) if config.algo == "auto" else None
+    arms = algos_lib.head_alphas(config)
+    return None if arms is None else len(arms)
 
 
 def evaluate_run_folder(folder, grid: int = 10, episodes: int = 30, *, seed: int = 0, chunk: Optional[int] = None,
@@ -308,9 +310,11 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
         ev = make_evaluator(env, policy_fn(loaded.trainer), episode_length,
                             value_fn=value_fn(loaded.trainer) if value else None, gamma=gamma)
     R = len(loaded.runs)
-    heads = bandit_heads(loaded.config)
-    rule = None if heads is None else auto_eval  # auto_eval= as it applies here (None: one policy per run)
-    H = heads if rule == "best_return" else 1
+    from expectjax import algos as algos_lib
+
+    arms = algos_lib.head_alphas(loaded.config)  # a policy of bandit-chosen heads (auto): each head's alpha
+    rule = None if arms is None else auto_eval  # auto_eval= as it applies here (None: one policy per run)
+    H = len(arms) if rule == "best_return" else 1
     actor, head, critic = loaded.actor, loaded.head, loaded.critic
     if H > 1:  # every head of every run as a policy of its own: run-major, R * H policies
         rep = lambda t: jax.tree_util.tree_map(lambda x: np.repeat(np.asarray(x), H, axis=0), t)  # noqa: E731
@@ -333,7 +337,7 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
         (grid_ret, _), (nom_ret, nom_stats) = grid_ret, nom_ret
     per_head = None
     if H > 1:
-        grid_ret, nom_ret, per_head, best = _best_heads(grid_ret, nom_ret, R, H, nominal_only, loaded.config.arms)
+        grid_ret, nom_ret, per_head, best = _best_heads(grid_ret, nom_ret, R, H, nominal_only, arms)
         chosen = best
         if value:  # the diagnostic of the head that is reported
             nom_stats = np.asarray(nom_stats).reshape((R, H) + np.shape(nom_stats)[1:])[np.arange(R), best]
