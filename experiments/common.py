@@ -129,10 +129,11 @@ def check_envs(names: Sequence[str], allowed: Sequence[str]) -> None:
 
 def set_dim(env: str) -> int:
     from expectjax import envs
-    from expectjax.envs.registry import TOY_SET_DIMS
+    from expectjax.envs import records
 
-    if env in TOY_SET_DIMS:
-        return TOY_SET_DIMS[env]
+    rec = records.BY_NAME.get(env)
+    if rec is not None and "set_dim" in (rec.kwargs or {}):  # a JAX env's record (the toy) names its set's dimension
+        return int(rec.kwargs["set_dim"])
 
     return envs.uncertainty_set(env).dim
 
