@@ -34,30 +34,27 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from experiments import common  # noqa: E402
 from expectjax.io import write_text_atomic  # noqa: E402
+from expectjax.layout import RunFolder  # noqa: E402
 
 KEYS = {"A", "B", "label_a", "label_b", "steps", "seeds", "out"}
 
 
 def read_evals(cell: Path) -> dict:
-    """{(alpha, step): {seed: (nominal, rel_bias)}} from a cell's evals.jsonl."""
-    path = Path(cell) / "evals.jsonl"
-    if not path.is_file():
+    """{(alpha, step): {seed: (nominal, rel_bias)}} from a cell's evals.jsonl and eval.json."""
+    rf = RunFolder(Path(cell))
+    if not rf.evals.is_file():
         raise common.ArgError(f"{cell}: no evals.jsonl (a cell trained with eval_every=...)")
+
+    def row(nominal, vb):
+        return float(nominal), float(vb["rel_bias"]) if "rel_bias" in (vb or {}) else float("nan")
+
     rows: dict = defaultdict(dict)
-    for line in path.read_text().splitlines():
-        if not line.strip():
-            continue
-        r = json.loads(line)
-        vb = r.get("value_bias") or {}
-        rows[(r.get("alpha"), int(r["step"]))][int(r["seed"])] = (
-            float(r["nominal"]), float(vb["rel_bias"]) if "rel_bias" in vb else float("nan"))
-    final, config = Path(cell) / "eval.json", Path(cell) / "config.json"
-    if final.is_file() and config.is_file():  # the final evaluation, at the run's last step
-        step = int(json.loads(config.read_text())["steps"])
-        for r in json.loads(final.read_text())["runs"]:
-            vb = r.get("value_bias") or {}
-            rows[(r.get("alpha"), step)].setdefault(int(r["seed"]), (
-                float(r["nominal"]["mean"]), float(vb["rel_bias"]) if "rel_bias" in vb else float("nan")))
+    for r in rf.read_jsonl(rf.evals):
+        rows[(r.get("alpha"), int(r["step"]))][int(r["seed"])] = row(r["nominal"], r.get("value_bias"))
+    if rf.eval_json.is_file() and rf.config.is_file():  # the final evaluation, at the run's last step
+        step = int(rf.read_config()["steps"])
+        for r in rf.read_eval()["runs"]:
+            rows[(r.get("alpha"), step)].setdefault(int(r["seed"]), row(r["nominal"]["mean"], r.get("value_bias")))
     return dict(rows)
 
 
