@@ -17,7 +17,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from experiments import peer_sb3  # noqa: E402
+from experiments import peer_runner, peer_sb3  # noqa: E402  (peer_runner: where the SB3 and cross steps look names up)
 
 
 def test_the_table_reaches_the_engine_config_unchanged():
@@ -283,7 +283,7 @@ def test_env_halfcheetah_translates_both_sides_and_its_folders(tmp_path, monkeyp
     log = {"predict": []}
     _fake_sb3(monkeypatch, log)
     seen = []
-    monkeypatch.setattr(peer_sb3, "gym_eval", lambda policy, episodes, seed, gym_env: seen.append(gym_env) or [0.0])
+    monkeypatch.setattr(peer_runner, "gym_eval", lambda policy, episodes, seed, gym_env: seen.append(gym_env) or [0.0])
     import gymnasium
 
     made = []
@@ -311,7 +311,7 @@ def test_only_seeds_trains_those_seeds_in_range(tmp_path, monkeypatch, capsys):
         done.append((algo, seed, env))
         return {"evals": [{"mean": 1.0}], "wall_s": 1.0, "train_steps_per_s": 1.0}
 
-    monkeypatch.setattr(peer_sb3, "train_sb3", fake_train)
+    monkeypatch.setattr(peer_runner, "train_sb3", fake_train)
     assert peer_sb3.main(["sb3", "env=halfcheetah", "algos=td3", "seeds=8", "only_seeds=[5,2]", f"root={tmp_path}"]) == 0
     assert done == [("td3", 5, "halfcheetah"), ("td3", 2, "halfcheetah")]
     assert peer_sb3.main(["sb3", "seeds=8", "only_seeds=8", f"root={tmp_path}"]) == 2
@@ -736,7 +736,7 @@ def test_train_sb3_builds_learns_evaluates_and_saves(algo, tmp_path, monkeypatch
         evals.append((episodes, seed, log["predict"][-1]))
         return [float(len(evals))] * episodes
 
-    monkeypatch.setattr(peer_sb3, "gym_eval", fake_gym_eval)
+    monkeypatch.setattr(peer_runner, "gym_eval", fake_gym_eval)
     fam = peer_sb3.family_of(algo)
     s = {**fam.settings, "steps": 1000, "learning_starts": 150, "train_freq": 100, "eval_every": 300,
          "eval_episodes": 2}
@@ -772,7 +772,7 @@ def test_sb3_side_keeps_the_critics_own_rate(tmp_path, monkeypatch):
     actor at lr at every gradient step, and holds the rates between train() calls too."""
     log = {"predict": []}
     _fake_sb3(monkeypatch, log)
-    monkeypatch.setattr(peer_sb3, "gym_eval", lambda policy, episodes, seed, gym_env: [0.0] * episodes)
+    monkeypatch.setattr(peer_runner, "gym_eval", lambda policy, episodes, seed, gym_env: [0.0] * episodes)
     import stable_baselines3 as sb3
 
     s = {**peer_sb3.PAPER_SETTINGS, "steps": 600, "learning_starts": 150, "train_freq": 100, "gradient_steps": 4,
@@ -866,7 +866,7 @@ def test_cross_mjx_rows_are_each_policys_scores(tmp_path, monkeypatch):
         eng_w[r["seed"]] = peer_sb3.flax_actor_weights(jax.tree_util.tree_map(np.asarray, p))
         rf.params(r["index"], r["name"]).write_bytes(serialization.msgpack_serialize({"actor": p, "critic": {}, "head": 0}))
     score = lambda w, episodes: [float(w["W0"].sum() + w["b1"][0])] * episodes  # noqa: E731
-    monkeypatch.setattr(peer_sb3, "mjx_scores",
+    monkeypatch.setattr(peer_runner, "mjx_scores",
                         lambda ws, episodes, seed, env: np.asarray([score(w, episodes) for w in ws]))
     assert peer_sb3.main(["cross", f"root={tmp_path / 'runs'}", "algos=td3", "episodes=2", "sims=mjx"]) == 0
     rows = json.loads((tmp_path / "runs" / "cross.json").read_text())["rows"]
