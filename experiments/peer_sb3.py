@@ -42,11 +42,12 @@ Value-bias diagnostic (Q against the discounted return that followed, on the sam
 ``expectjax.evaluate``'s ``value_bias``) of both sides' final policies: the engine side has it
 in eval.json (``eval=true``: its own critics on MJX). The SB3 side saves its critics next to
 its actors (``critic_seed<k>.npz``, :func:`sb3_critic_weights`; :func:`mlp_critics` computes
-them), so it can be computed afterwards. Not built yet: the cross step scoring it for both sides
-on the same states, which needs the engine critics in the same layout (from params/*.msgpack's
-``critic``, stacked over critics), a ``value_fn`` from :func:`mlp_critics` for
-``evaluate.make_evaluator`` (MJX; one program per method, the critic counts differ), its
-``summarize_value`` per policy in cross.json's MJX rows, and a table in report.
+them). The cross step (``value=true``, the default, with ``sims`` holding mjx) scores it for every
+final policy of both sides with its own critics along the nominal MJX cells' episodes (the same
+reset states): experiments/peer_value.py (the engine critics from params/*.msgpack in the same
+layout, one vmapped program for all policies of the same network sizes), rows in cross.json's
+``value_rows``; report and restat add its table (Q, G, bias, relative bias, min-critic bias per
+side, the relative bias's expectjax - sb3 difference) where cross.json has such rows.
 
 Subcommands (``key=value`` arguments after the subcommand)::
 
@@ -441,6 +442,7 @@ class Args:
     sims: List[str] = dataclasses.field(default_factory=lambda: ["mujoco", "mjx"])  # cross step: simulators to score on
     sides: List[str] = dataclasses.field(default_factory=lambda: list(ENGINES))  # cross step: whose policies to score
     rescore: bool = False  # cross step: score again the cells cross.json already has (else skipped)
+    value: bool = True  # cross step (sims with mjx): each policy's own critics' value bias, peer_value.py
 
 
 def parse_args(argv: Sequence[str]) -> Args:
@@ -935,12 +937,20 @@ def cmd_cross(a: Args) -> int:
         for (algo, tr, seed, w), m in zip(todo["mjx"], mjx_scores([p[3] for p in todo["mjx"]], a.episodes, CROSS_SEED, a.env)):
             rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mjx", "scorer": scorer["mjx"],
                          "mean": float(m.mean()), "returns": m.tolist()})
+    value_rows, n_value = old.get("value_rows", []), 0
+    if a.value and "mjx" in a.sims:  # each policy's own critics along the same MJX episodes
+        from experiments import peer_value
+
+        value_rows, n_value = peer_value.cross_value_rows(root, policies, a.episodes, a.env, settings_of(a)["gamma"],
+                                                          value_rows, a.rescore)
     # merged into cross.json: a cell scored again replaces its old row
     new = {cell(r) for r in rows}
     rows = [r for r in old["rows"] if cell(r) not in new] + rows
     _write_json(path, {"episodes": a.episodes, "seed": CROSS_SEED, "rows": rows,
+                       **({"value_rows": value_rows} if value_rows else {}),
                        "wall_s": round(old.get("wall_s", 0.0) + time.time() - t0, 1)})
-    print(f"wrote {path} ({len(new)} cells scored, {len(rows)} in all; {time.time() - t0:.0f} s)")
+    print(f"wrote {path} ({len(new)} cells scored, {len(rows)} in all; {n_value} value rows scored, "
+          f"{len(value_rows)} in all; {time.time() - t0:.0f} s)")
     return 0
 
 
@@ -1072,6 +1082,9 @@ def report_tables(summary: Dict[str, Any], cross: Optional[Dict[str, Any]]) -> L
     md += ["", "Each side's evaluation on its own simulator, compared at the largest step both have:", "", *cmp_md]
     if cross is not None:
         md += ["", *cross_table(cross, summary)]
+        from experiments import peer_value
+
+        md += peer_value.value_table(cross, summary)  # no lines where cross.json has no value rows
     else:
         md += ["", "Cross-engine 2x2 table: pending (`python experiments/peer_sb3.py cross root=...`, then report)."]
     md += ["", *power_table(summary)]

@@ -4,6 +4,7 @@ statistics, the actor layout shared by both sides, the report on synthetic resul
 here imports torch or SB3; the check against the installed signature skips where SB3 is absent.)"""
 
 import dataclasses
+import functools
 import inspect
 import json
 import subprocess
@@ -919,3 +920,206 @@ def test_engine_overrides_translate_every_key_of_the_table(family, table):
                 got = list(c[f]) if key == "hidden" else c[f]
                 assert got == _OTHER_ENGINE[key] != base[f], (key, f)
             assert {k for k in c if c[k] != base[k]} == set(fields), key
+
+
+# --------------------------------------------------------------------------- value bias (peer_value)
+@functools.lru_cache(maxsize=None)
+def _toy_trainer(algo, hidden=(8, 6)):
+    """The engine's learner of ``algo`` on the toy (tiny networks, torch init), with one actor and
+    its critics drawn at random (the output layers' biases set apart); built once per algo (not
+    to be modified)."""
+    import jax
+    import jax.numpy as jnp
+
+    from expectjax import config as config_lib
+    from expectjax import networks
+    from expectjax.envs.toy import PointMass
+    from expectjax.train import make_train
+
+    env = PointMass(episode_length=20)
+    trainer = make_train(config_lib.make(env="pointmass", algo=algo, hidden=list(hidden), init="torch",
+                                         progress=False, tensorboard=False), env)
+    obs0, act0 = jnp.zeros((env.observation_size,)), jnp.zeros((env.action_size,))
+    n = 1 if algo.endswith("_single") else 2
+    critic = networks.init_critics(trainer.critic, jax.random.key(3), n, obs0, act0)
+    critic["params"]["Dense_0"]["bias"] = 3.0 * jnp.arange(n - 1.0, -1.0, -1.0).reshape(n, 1)  # 3, 0
+    actor = trainer.actor.init(jax.random.key(4), obs0)
+    return env, trainer, jax.tree_util.tree_map(np.asarray, actor), jax.tree_util.tree_map(np.asarray, critic)
+
+
+@pytest.mark.parametrize("algo", ["td3", "td3_single", "sac"])
+def test_engine_critics_in_the_shared_layout_compute_the_engines_value(algo):
+    """flax_critic_weights: the engine's stacked critics in SB3's npz layout; mlp_critics of it is
+    networks.apply_critics, and peer_value's value_fn (the MLP actor's action) is the engine
+    learner's value (Q1 and the min) on random observations."""
+    import jax
+
+    from experiments import peer_value
+    from expectjax import evaluate, networks
+
+    env, trainer, actor, critic = _toy_trainer(algo)
+    w = peer_value.flax_critic_weights(critic)
+    n = 1 if algo.endswith("_single") else 2
+    assert peer_value.n_critics(w) == n and sorted(w) == sorted(f"Q{j}_{x}{i}" for j in range(n) for x in "Wb"
+                                                               for i in range(3))
+    assert [w[f"Q0_W{i}"].shape for i in range(3)] == [(3, 8), (8, 6), (6, 1)]
+    rng = np.random.default_rng(0)
+    obs, act = rng.normal(0, 1, (5, 2)).astype(np.float32), rng.uniform(-1, 1, (5, 1)).astype(np.float32)
+    want = np.asarray(networks.apply_critics(trainer.critic, critic, obs, act))[..., 0]  # (C, 5)
+    np.testing.assert_allclose(peer_sb3.mlp_critics(w)(obs, act), want, rtol=1e-5, atol=1e-5)
+    aw = peer_sb3.flax_actor_weights(actor)
+    mine, theirs = jax.jit(peer_value.mlp_value_fn()), jax.jit(evaluate.value_fn(trainer))
+    omega = np.asarray(env.uset.reference, np.float32).reshape(-1)
+    for o in obs:
+        np.testing.assert_allclose(mine(w, aw, o, omega, 0), theirs(critic, actor, o, omega, 0), rtol=1e-5, atol=1e-5)
+    if n == 2:
+        q1, qm = theirs(critic, actor, obs[0], omega, 0)
+        assert float(qm) < float(q1)  # twin critics: the min is not Q1 here (output biases 3 and 0)
+    with pytest.raises(ValueError, match="one-head"):
+        peer_value.flax_critic_weights({"params": {"_Body_0": {}, "Dense_0": {"kernel": np.zeros((2, 6, 4)),
+                                                                              "bias": np.zeros((2, 4))}}})
+
+
+def test_sb3_critic_npz_layout_evaluates_as_mlp_critics_says(tmp_path, monkeypatch):
+    """sb3_critic_weights on SB3's ContinuousCritic layout (fake torch: q_networks of Linear,
+    ReLU, ..., Linear to 1 on concat[obs, action]), saved as critic_seed<k>.npz and read back by
+    peer_value.sb3_critics: mlp_critics gives each q_network's output; pad_critics repeats critic
+    0 (Q1 and the min of one critic unchanged)."""
+    from types import SimpleNamespace
+
+    from experiments import peer_value
+
+    monkeypatch.setitem(sys.modules, "torch", _fake_torch())
+    rng = np.random.default_rng(5)
+    q_nets = [[_Linear(rng, 14, 8), _ReLU(), _Linear(rng, 8, 6), _ReLU(), _Linear(rng, 6, 1)] for _ in range(2)]
+    np.savez(tmp_path / "critic_seed3.npz",
+             **peer_sb3.sb3_critic_weights(SimpleNamespace(critic=SimpleNamespace(q_networks=q_nets))))
+    w = peer_value.sb3_critics(tmp_path, 3)
+    assert peer_value.sb3_critics(tmp_path, 4) is None and peer_value.n_critics(w) == 2
+    assert [w[f"Q1_W{i}"].shape for i in range(3)] == [(14, 8), (8, 6), (6, 1)]
+    obs, act = rng.normal(0, 1, (4, 11)).astype(np.float32), rng.uniform(-1, 1, (4, 3)).astype(np.float32)
+    want = np.stack([_seq(q, np.concatenate([obs, act], -1))[:, 0] for q in q_nets])
+    np.testing.assert_allclose(peer_sb3.mlp_critics(w)(obs, act), want, rtol=1e-5, atol=1e-5)
+    one = {k: v for k, v in w.items() if k.startswith("Q0_")}
+    padded = peer_value.pad_critics(one, 2)
+    assert peer_value.n_critics(padded) == 2 and peer_value.pad_critics(w, 2) == w
+    np.testing.assert_allclose(peer_sb3.mlp_critics(padded)(obs, act), np.stack([want[0], want[0]]), rtol=1e-6)
+    with pytest.raises(ValueError):
+        peer_value.pad_critics(w, 1)
+
+
+def test_value_scores_play_the_nominal_episodes_with_each_policys_critics(monkeypatch):
+    """value_scores on the toy (make_env replaced): a twin and a (padded) one-critic engine policy
+    in one program give the returns mjx_scores gives (the same episodes), and VALUE_STATS equal to
+    the engine's own evaluator with its own critics at the same reset keys."""
+    import jax
+    import jax.numpy as jnp
+
+    from experiments import peer_value
+    from expectjax import evaluate
+    from expectjax.envs import registry
+
+    twin, single = _toy_trainer("td3"), _toy_trainer("td3_single")
+    env = twin[0]
+    monkeypatch.setattr(registry, "make_env", lambda c: env)
+    pol = [(peer_sb3.flax_actor_weights(t[2]), peer_value.pad_critics(peer_value.flax_critic_weights(t[3]), 2))
+           for t in (twin, single)]
+    rets, stats, T = peer_value.value_scores(pol, 3, 8, peer_sb3.ENGINE_ENV, 0.5)  # states t < 13 count
+    assert rets.shape == (2, 3) and stats.shape == (2, len(evaluate.VALUE_STATS), 3) and T == 20
+    np.testing.assert_allclose(rets, peer_sb3.mjx_scores([p[0] for p in pol], 3, 8), rtol=1e-5)
+    ref = jnp.asarray(env.uset.reference, jnp.float32).reshape(1, -1)
+    for (_, trainer, actor, critic), st in zip((twin, single), stats):
+        ev = evaluate.make_evaluator(env, evaluate.policy_fn(trainer), value_fn=evaluate.value_fn(trainer), gamma=0.5)
+        r, s = ev.returns((actor, critic), 0, ref, jax.random.key(8), episodes=3, chunk_size=3)
+        np.testing.assert_allclose(st, np.asarray(s)[:, 0, :], rtol=2e-5, atol=2e-4)
+    q1, qm = (evaluate.VALUE_STATS.index(k) for k in ("q_sum", "q_min_sum"))
+    assert np.all(stats[0, qm] < stats[0, q1]) and np.allclose(stats[1, qm], stats[1, q1])  # one critic: min = Q1
+    assert stats[0, 3].sum() > 0 and not np.allclose(stats[0, q1], stats[1, q1])
+
+
+def test_cross_value_rows_use_each_policys_own_critics_and_report(tmp_path, monkeypatch):
+    """The cross step's value rows (value_scores replaced by a fake reading the weights): SB3's
+    critic_seed<k>.npz and the engine's params/*.msgpack critics, each policy's own, td3 and
+    td3_single padded into one program; the rows go to cross.json's value_rows, the report adds the
+    value table; a second call skips them; a cross.json without value rows reports without it."""
+    import jax
+    from flax import serialization
+
+    from experiments import peer_value
+    from expectjax import evaluate
+    from expectjax.layout import RunFolder
+
+    root = tmp_path / "runs"
+    _fake_results(root, {"td3": ([1000.0, 1200.0], [2000.0, 2400.0]), "td3_single": ([900.0, 950.0], [800.0, 850.0])})
+    mine = {}
+    for algo in ("td3", "td3_single"):
+        _, _, actor, critic = _toy_trainer(algo)
+        aw, cw = peer_sb3.flax_actor_weights(actor), peer_value.flax_critic_weights(critic)
+        for seed in (0, 1):
+            sc = {k: v + 0.01 * seed for k, v in cw.items()}
+            np.savez(root / "sb3" / algo / f"actor_seed{seed}.npz", **aw)
+            np.savez(root / "sb3" / algo / f"critic_seed{seed}.npz", **sc)
+            mine[(algo, "sb3", seed)] = sc
+        rf = RunFolder(root / "expectjax" / algo)
+        runs = [{"index": i, "seed": s, "alpha": None, "name": f"{algo}_s{s}"} for i, s in enumerate((0, 1))]
+        rf.runs.write_text(json.dumps(runs))
+        rf.params_dir.mkdir()
+        for r in runs:
+            c = jax.tree_util.tree_map(lambda x: x - 0.02 * (r["seed"] + 1), critic)
+            mine[(algo, "expectjax", r["seed"])] = peer_value.flax_critic_weights(c)
+            rf.params(r["index"], r["name"]).write_bytes(serialization.msgpack_serialize(
+                {"actor": actor, "critic": c, "head": 0}))
+    (root / "sb3" / "td3_single" / "critic_seed1.npz").unlink()  # a run saved without critics: no value row
+    F = len(evaluate.VALUE_STATS)
+
+    def fake_stats(cw, episodes):  # Q from the critic's biases, G fixed: bias per policy
+        q, qm = float(cw["Q0_b2"][0]), min(float(cw[f"Q{j}_b2"][0]) for j in range(2))
+        st = np.zeros((F, episodes))
+        st[:4] = np.asarray([[10 * q], [10 * qm], [10 * 4.0], [10.0]])
+        return st
+
+    calls = []
+
+    def fake_value_scores(policies, episodes, seed, env, gamma):
+        calls.append((len(policies), {peer_value.n_critics(c) for _, c in policies}, seed, gamma))
+        return (np.full((len(policies), episodes), 7.0), np.stack([fake_stats(c, episodes) for _, c in policies]), 1000)
+
+    monkeypatch.setattr(peer_value, "value_scores", fake_value_scores)
+    monkeypatch.setattr(peer_sb3, "mjx_scores",  # the nominal MJX cells: distinct returns per policy
+                        lambda ws, episodes, seed, env: 7.0 + np.arange(len(ws) * episodes).reshape(len(ws), episodes))
+    args = ["cross", f"root={root}", "episodes=2", "sims=mjx"]
+    assert peer_sb3.main(args) == 0
+    assert calls == [(7, {2}, peer_sb3.CROSS_SEED, 0.99)]  # 8 policies, one without critics; one program
+    cross = json.loads((root / "cross.json").read_text())
+    vr = cross["value_rows"]
+    assert len(vr) == 7 and len(cross["rows"]) == 8
+    for r in vr:
+        cw = mine[(r["algo"], r["trained_on"], r["seed"])]
+        assert r["critics"] == (1 if r["algo"] == "td3_single" else 2) and r["returns"] == [7.0, 7.0]
+        assert r["value_bias"]["q"] == pytest.approx(float(cw["Q0_b2"][0])) and r["value_bias"]["g"] == 4.0
+        assert r["value_bias"]["rel_bias"] == pytest.approx((r["value_bias"]["q"] - 4.0) / 4.0)
+        if r["algo"] == "td3_single":
+            assert r["value_bias"]["bias_min"] == pytest.approx(r["value_bias"]["bias"])
+    assert peer_sb3.main(args) == 0 and len(calls) == 1  # every value row present: nothing scored again
+    res = tmp_path / "res"
+    assert peer_sb3.main(["report", f"root={root}", f"results={res}"]) == 0
+    table, s = (res / "table.md").read_text(), json.loads((res / "summary.json").read_text())
+    assert "Value-estimation bias of each final policy's own critics" in table and "| td3_single | sb3 | 1 |" in table
+    vb = s["value_bias"]["td3"]
+    rel = lambda tr: [r["value_bias"]["rel_bias"] for r in sorted(vr, key=lambda r: r["seed"])  # noqa: E731
+                      if r["algo"] == "td3" and r["trained_on"] == tr]
+    assert vb["sb3"]["rel_bias"] == pytest.approx(rel("sb3")) and vb["sb3"]["seeds"] == [0, 1]
+    d = vb["rel_bias_expectjax_minus_sb3"]
+    assert d["bootstrap"]["diff"] == pytest.approx(np.mean(rel("expectjax")) - np.mean(rel("sb3")))
+    assert d["welch"] == peer_sb3.welch(rel("expectjax"), rel("sb3"))
+    assert "rel_bias_expectjax_minus_sb3" not in s["value_bias"]["td3_single"]  # one SB3 seed: no test
+    # restat from the results folder: the same table; without value rows no value table at all
+    (res / "cross.json").write_text(json.dumps(cross))
+    assert peer_sb3.main(["restat", f"results={res}"]) == 0 and (res / "table.md").read_text() == table
+    (res / "cross.json").write_text(json.dumps({k: v for k, v in cross.items() if k != "value_rows"}))
+    assert peer_sb3.main(["restat", f"results={res}"]) == 0
+    plain = (res / "table.md").read_text()
+    assert "Value-estimation" not in plain and plain.startswith(table.split("Value-estimation")[0].rstrip("\n"))
+    assert "value_bias" not in json.loads((res / "summary.json").read_text())
+    assert peer_sb3.main(args + ["value=false", "rescore=true"]) == 0 and len(calls) == 1
+    assert len(json.loads((root / "cross.json").read_text())["value_rows"]) == 7  # value=false keeps the rows
