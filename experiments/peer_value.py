@@ -28,6 +28,7 @@ table, :func:`value_table`, is written only where there are rows).
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence
 
@@ -181,7 +182,7 @@ def cross_value_rows(root: Path, policies: Sequence[tuple], episodes: int, env: 
     groups: Dict[tuple, List[tuple]] = {}  # one program per network sizes (critics padded to n_max)
     for t in todo:
         groups.setdefault((_shapes(t[3]), _shapes(pad_critics(t[4], n_max))), []).append(t)
-    rows = []
+    rows, t0 = [], time.time()
     for group in groups.values():
         rets, stats, T = value_scores([(t[3], pad_critics(t[4], n_max)) for t in group], episodes,
                                       p.CROSS_SEED, env, gamma)
@@ -189,6 +190,8 @@ def cross_value_rows(root: Path, policies: Sequence[tuple], episodes: int, env: 
             rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mjx", "scorer": SCORER,
                          "critics": n_critics(critic_w), "mean": float(r.mean()), "returns": r.tolist(),
                          "value_bias": summarize_value(st, gamma, T, algo)})
+    if rows:
+        print(f"cross: value rows of {len(rows)} policies in {len(groups)} program(s), {time.time() - t0:.0f} s")
     new = {key(r) for r in rows}
     return [r for r in old if key(r) not in new] + rows, len(rows)
 
@@ -212,7 +215,8 @@ def value_table(cross: Dict[str, Any], summary: Dict[str, Any]) -> List[str]:
     md = ["", f"Value-estimation bias of each final policy's own critics on MJX, along the nominal MJX episodes above "
           f"({cross['episodes']} per policy, the same initial states): Q = critic 0 at (s, mu(s)) (the critic the "
           f"actor maximises), G = the discounted return that followed (gamma {v0['gamma']}), averaged over the "
-          f"visited states but those whose G the {v0['episode_length']}-step limit cuts within {v0['horizon']} steps; "
+          f"visited states, less those of an episode cut by the {v0['episode_length']}-step limit within "
+          f"{v0['horizon']} steps of the cut; "
           "min = the minimum over critics (one critic: Q itself). Mean +- SE over seeds:", "",
           "| method | trained by | seeds | Q | G | Q - G | (Q - G) / abs(G) | min Q - G |",
           "|---|---|---:|---:|---:|---:|---:|---:|"]
