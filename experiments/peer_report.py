@@ -106,6 +106,9 @@ def report_tables(summary: Dict[str, Any], cross: Optional[Dict[str, Any]]) -> L
     md += ["", "Each side's evaluation on its own simulator, compared at the largest step both have:", "", *cmp_md]
     if cross is not None:
         md += ["", *cross_table(cross, summary)]
+        from experiments import peer_value
+
+        md += peer_value.value_table(cross, summary)  # no lines where cross.json has no value rows
     else:
         md += ["", "Cross-engine 2x2 table: pending (`python experiments/peer_sb3.py cross root=...`, then report)."]
     md += ["", *power_table(summary)]

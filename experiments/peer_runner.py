@@ -353,10 +353,18 @@ def cmd_cross(a: Args) -> int:
         for (algo, tr, seed, w), m in zip(todo["mjx"], mjx_scores([p[3] for p in todo["mjx"]], a.episodes, CROSS_SEED, a.env)):
             rows.append({"algo": algo, "trained_on": tr, "seed": seed, "scored_on": "mjx", "scorer": scorer["mjx"],
                          "mean": float(m.mean()), "returns": m.tolist()})
+    value_rows, n_value = old.get("value_rows", []), 0
+    if a.value and "mjx" in a.sims:  # each policy's own critics along the same MJX episodes
+        from experiments import peer_value
+
+        value_rows, n_value = peer_value.cross_value_rows(root, policies, a.episodes, a.env, settings_of(a)["gamma"],
+                                                          value_rows, a.rescore)
     # merged into cross.json: a cell scored again replaces its old row
     new = {cell(r) for r in rows}
     rows = [r for r in old["rows"] if cell(r) not in new] + rows
     _write_json(path, {"episodes": a.episodes, "seed": CROSS_SEED, "rows": rows,
+                       **({"value_rows": value_rows} if value_rows else {}),
                        "wall_s": round(old.get("wall_s", 0.0) + time.time() - t0, 1)})
-    print(f"wrote {path} ({len(new)} cells scored, {len(rows)} in all; {time.time() - t0:.0f} s)")
+    print(f"wrote {path} ({len(new)} cells scored, {len(rows)} in all; {n_value} value rows scored, "
+          f"{len(value_rows)} in all; {time.time() - t0:.0f} s)")
     return 0

@@ -42,11 +42,12 @@ Value-bias diagnostic (Q against the discounted return that followed, on the sam
 ``expectjax.evaluate``'s ``value_bias``) of both sides' final policies: the engine side has it
 in eval.json (``eval=true``: its own critics on MJX). The SB3 side saves its critics next to
 its actors (``critic_seed<k>.npz``, :func:`sb3_critic_weights`; :func:`mlp_critics` computes
-them), so it can be computed afterwards. Not built yet: the cross step scoring it for both sides
-on the same states, which needs the engine critics in the same layout (from params/*.msgpack's
-``critic``, stacked over critics), a ``value_fn`` from :func:`mlp_critics` for
-``evaluate.make_evaluator`` (MJX; one program per method, the critic counts differ), its
-``summarize_value`` per policy in cross.json's MJX rows, and a table in report.
+them). The cross step (``value=true``, the default, with ``sims`` holding mjx) scores it for every
+final policy of both sides with its own critics along the nominal MJX cells' episodes (the same
+reset states): experiments/peer_value.py (the engine critics from params/*.msgpack in the same
+layout, one vmapped program for all policies of the same network sizes), rows in cross.json's
+``value_rows``; report and restat add its table (Q, G, bias, relative bias, min-critic bias per
+side, the relative bias's expectjax - sb3 difference) where cross.json has such rows.
 
 Subcommands (``key=value`` arguments after the subcommand)::
 
@@ -82,6 +83,8 @@ What is identical by construction and what is not is listed in ``RESIDUAL_DIFFER
 #   peer_runner.py    SB3 training, engine training, the run folders' readers, the cross step
 #   peer_stats.py     mean +- SE, Welch, bootstrap, compare (MDE and TOST through common.py)
 #   peer_figures.py   the curves figures (matplotlib)
+#   peer_value.py     the value bias of both sides' policies with their own critics (cross, report;
+#                     imported by the runner and the report when needed, it imports the layers above)
 #   peer_report.py    report / restat: summary.json, table.md, curves.csv
 # A name the runner looks up (gym_eval, train_sb3, mjx_scores) is replaced in peer_runner, not here.
 

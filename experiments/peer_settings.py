@@ -332,6 +332,7 @@ class Args:
     sims: List[str] = dataclasses.field(default_factory=lambda: ["mujoco", "mjx"])  # cross step: simulators to score on
     sides: List[str] = dataclasses.field(default_factory=lambda: list(ENGINES))  # cross step: whose policies to score
     rescore: bool = False  # cross step: score again the cells cross.json already has (else skipped)
+    value: bool = True  # cross step (sims with mjx): each policy's own critics' value bias, peer_value.py
 
 
 def parse_args(argv: Sequence[str]) -> Args:
