@@ -30,7 +30,7 @@ COMPUTE_DTYPES = ("float32", "bfloat16")  # the networks' compute dtype (expectj
 @dataclass
 class _Common:
     env: str = key("hopper", "a base env (ant, halfcheetah, hopper, walker2d, humanoidstandup) or a robust set (hopper3, ...)", accepted=lambda: env_registry.NAMES, section="what to train")
-    algo: str = key("expectrl", "td3 (twin critics) | td3_single (one critic, L2) | expectrl (one critic, expectile) | auto (AutoExpectRL) | m2td3 | soft_m2td3 | sac | sac_single | expectsac; expectjax/algos", accepted=lambda: algos_lib.NAMES)
+    algo: str = key("expectrl", lambda: algos_lib.describe_names() + "; expectjax/algos", accepted=lambda: algos_lib.NAMES)
     alpha: Optional[List[float]] = key(None, "expectile level(s) in (0, 1), expectrl and expectsac only (default 0.3); alpha=0.2,0.3 sweeps in one program")
     seeds: int = key(1, "runs per alpha; seed values are seed, seed+1, ..., seed+seeds-1")
     seed: int = key(0, "first seed")

@@ -21,12 +21,13 @@ __all__ = ["key", "doc", "accepted", "only", "is_option", "saved_before", "secti
 Accepted = Union[Sequence[str], Callable[[], Sequence[str]], None]
 
 
-def key(default: Any = dataclasses.MISSING, doc: str = "", *, factory: Optional[Callable[[], Any]] = None,
+def key(default: Any = dataclasses.MISSING, doc: Union[str, Callable[[], str]] = "", *, factory: Optional[Callable[[], Any]] = None,
         accepted: Accepted = None, only: Optional[Sequence[str]] = None, option: bool = False,
         before: Any = dataclasses.MISSING, section: Optional[str] = None):
     """A config key: a dataclass field with its documentation in the metadata.
 
-    ``doc``: one line, what the key does (``--help`` prints it beside the default).
+    ``doc``: one line, what the key does (``--help`` prints it beside the default); or a function
+    returning it, for a line naming what is registered at run time (``algo=``'s families).
     ``factory``: a default factory instead of ``default`` (lists).
     ``accepted``: the values an enumerated key takes (a tuple, or a function returning one when
     the values are registered at run time, e.g. the env names); validation refuses others.
@@ -48,7 +49,8 @@ def key(default: Any = dataclasses.MISSING, doc: str = "", *, factory: Optional[
 
 
 def doc(f: dataclasses.Field) -> str:
-    return f.metadata.get("doc", "")
+    d = f.metadata.get("doc", "")
+    return d() if callable(d) else d
 
 
 def accepted(f: dataclasses.Field) -> Optional[tuple[str, ...]]:

@@ -175,6 +175,9 @@ def test_a_registered_family_and_env_are_known_everywhere(registered):
         config_lib.make(env="hopper", algo="m2td3")
     assert config_lib.make(env="spring", algo="m2td3").env == "spring"  # asked of the record, not a name list
     text = run._help()
+    algo_line = next(line for line in text.splitlines() if line.startswith("  algo="))
+    assert "| expectsac | ddpg (one critic, L2, an actor step per critic step); expectjax/algos" in algo_line
+    assert algo_line.endswith("sac_single, expectsac, ddpg]")
     assert "ddpg only (expectjax/algos; default preset=paper):" in text
     assert "  ddpg_expl_noise=0.2  std of DDPG's Gaussian exploration noise" in text
     assert config_lib.make(algo="ddpg", preset="smoke").env == "spring"

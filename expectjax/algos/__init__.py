@@ -29,7 +29,7 @@ from expectjax.envs.records import UNCERTAINTY_SET
 from expectjax.keys import key
 
 __all__ = ["Entry", "Sweep", "REGISTRY", "NAMES", "get", "field_classes", "make_learner", "register", "unregister",
-           "on_change", "sweep_values", "hyperparams", "head_alphas", "critic_label", "AutoKeys", "M2TD3Keys", "SACKeys"]
+           "on_change", "describe_names", "sweep_values", "hyperparams", "head_alphas", "critic_label", "AutoKeys", "M2TD3Keys", "SACKeys"]
 
 
 def _no_check(c: Any) -> None:
@@ -61,7 +61,7 @@ class Entry:
 
     names: tuple[str, ...]  # the algo= values
     make: Callable[[Any, Any], Any]  # (config, env) -> Learner: the algorithm module's make, imported when called
-    summary: str  # one line for --help and docs
+    summary: str  # algo='s --help line for it: each name, a description in brackets where it has one ("td3 (twin critics) | ..."); "": its names
     title: str = ""  # how messages name the family ("the TD3 family"; default: its names)
     keys: Optional[type] = None  # a dataclass of the config keys only this family reads (fields made by expectjax.keys.key)
     validate: Callable[[Any], None] = _no_check  # (Config) -> None; the family's own checks, raising ConfigError naming the key
@@ -242,7 +242,7 @@ def _make_m2td3(config, env):
 M2TD3 = Entry(
     names=("m2td3", "soft_m2td3"),
     make=_make_m2td3,
-    summary="m2td3 (max-min TD3 over the set, Tanabe et al. 2022) | soft_m2td3 (its p-weighted policy loss)",
+    summary="m2td3 | soft_m2td3",  # max-min TD3 over the set (Tanabe et al. 2022) | its p-weighted policy loss
     keys=M2TD3Keys,
     title="M2TD3",
     validate=_validate_m2td3,
@@ -290,7 +290,7 @@ def _make_sac(config, env):
 SAC_FAMILY = Entry(
     names=("sac", "sac_single", "expectsac"),
     make=_make_sac,
-    summary="sac (twin critics) | sac_single (one critic, L2) | expectsac (one critic, expectile)",
+    summary="sac | sac_single | expectsac",  # twin critics | one critic, L2 | one critic, expectile
     keys=SACKeys,
     title="the SAC family",
     validate=_validate_sac,
@@ -349,6 +349,11 @@ def unregister(name: str) -> None:
     """Removes the family serving ``algo=name`` (the inverse of :func:`register`)."""
     entry = get(name)
     _set(tuple(e for e in REGISTRY if e is not entry))
+
+
+def describe_names() -> str:
+    """``algo=``'s line in ``--help``: every registered family's summary, in registry order."""
+    return " | ".join(e.summary or " | ".join(e.names) for e in REGISTRY)
 
 
 def make_learner(config, env):
