@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any, Optional
 
 import numpy as np
 
+from expectjax import algos as algos_lib
 from experiments import common
 from experiments import paper_numbers as paper
 from experiments.campaign_cells import Cell, DerivedCell, cell_order, read_json
@@ -299,7 +300,7 @@ def bias_section(env_cells: dict, loaded: dict, unit: float) -> list[str]:
         for a in alphas:
             vals = {k: common.stat(bias_values(d, k, a)) for k in ("q", "g", "bias", "bias_min", "rel_bias", "q0", "g0")}
             label = c.label + (f" α={a:g}" if a is not None else "")
-            critic = {"td3": "Q1", "auto": "reported head"}.get(c.algo, "the one")
+            critic = algos_lib.critic_column(c.algo)
             rows.append([label, critic] + [f"{vals[k]['mean']:.1f} ± {vals[k]['se']:.1f}" for k in ("q", "g", "bias", "bias_min")]
                         + [f"{vals['rel_bias']['mean']:+.2f} ± {vals['rel_bias']['se']:.2f}"]
                         + [f"{vals[k]['mean']:.1f} ± {vals[k]['se']:.1f}" for k in ("q0", "g0")])

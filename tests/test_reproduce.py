@@ -247,6 +247,7 @@ def test_one_report_over_the_invocations_of_one_out(tmp_path, monkeypatch):
     assert "| ExpectRL (best α) >= TD3 twin critic | yes (beyond 2 SE) |" in md  # 35 ± 5 vs 15 ± 5
     assert "| AutoExpectRL >= TD3 twin critic | not in this campaign (auto) |" in md
     assert "| ExpectRL α=0.2 | the one |" in md  # the diagnostic's rows of the earlier cell
+    assert "| TD3 twin critic | Q1 |" in md  # the registry's critic_columns
     res = json.loads((out / "table1_reduced.json").read_text())
     assert list(res["cells"]) == ["pointmass/td3", "pointmass/expectrl"]
     assert res["envs"]["pointmass"]["orderings"]["ExpectRL (best α) >= TD3 twin critic"]["holds"] is True

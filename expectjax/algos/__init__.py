@@ -29,7 +29,7 @@ from expectjax.envs.records import UNCERTAINTY_SET
 from expectjax.keys import key
 
 __all__ = ["Entry", "Sweep", "REGISTRY", "NAMES", "get", "field_classes", "make_learner", "register", "unregister",
-           "on_change", "describe_names", "sweep_values", "hyperparams", "head_alphas", "critic_label", "AutoKeys", "M2TD3Keys", "SACKeys"]
+           "on_change", "describe_names", "sweep_values", "hyperparams", "head_alphas", "critic_label", "critic_column", "AutoKeys", "M2TD3Keys", "SACKeys"]
 
 
 def _no_check(c: Any) -> None:
@@ -73,6 +73,7 @@ class Entry:
     needs: frozenset = frozenset()  # env capabilities it needs (expectjax.envs.records.capabilities)
     head_alphas: Callable[[Any], Optional[tuple]] = _one_head  # (Config) -> each policy head's alpha, for a policy of bandit-chosen heads; None: one head
     critic_labels: Mapping[str, str] = dataclasses.field(default_factory=dict)  # algo= name -> which critic the evaluation's value diagnostic reads
+    critic_columns: Mapping[str, str] = dataclasses.field(default_factory=dict)  # algo= name -> the same in a word or two, for a table's column (default "the one")
 
     def __post_init__(self):
         if not self.title:
@@ -176,6 +177,7 @@ TD3_FAMILY = Entry(
         "auto": "the critic head of the evaluated head: eval.json's `head` (under auto_eval=best_return the "
                 "best-scoring one, which may differ from the bandit's `bandit_head`); evals.jsonl: the most "
                 "probable arm's head"},
+    critic_columns={"td3": "Q1", "auto": "reported head"},
 )
 
 # ------------------------------------------------------------------------------- M2TD3
@@ -393,3 +395,12 @@ def critic_label(algo: str) -> str:
         return get(algo).critic_labels.get(algo, "the one critic")
     except KeyError:
         return "the one critic"
+
+
+def critic_column(algo: str) -> str:
+    """:func:`critic_label` in a word or two, for a table's column (the campaign report's
+    value-bias table): ``Entry.critic_columns``, else "the one"."""
+    try:
+        return get(algo).critic_columns.get(algo, "the one")
+    except KeyError:
+        return "the one"
