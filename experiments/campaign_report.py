@@ -112,7 +112,7 @@ def write_report(args: Args, budget: Budget, cells: list[Cell], status: dict, *,
     c0 = cells[0]
     md += [f"Budget: {c0.steps:,} env steps per run, {c0.seeds} seeds, num_envs={c0.num_envs if args.table != 'numenvs' else args.num_envs_list}, "
            f"{c0.episodes} deterministic evaluation episodes" + ("" if c0.nominal_only else f" per point of the {c0.grid}-point grid")
-           + f"; ExpectRL alphas {_alphas_text(cells, args.alphas or budget.alphas)}"
+           + (f"; ExpectRL alphas {_alphas_text(cells, args.alphas or budget.alphas)}" if any(map(_sweeps_alpha, cells)) else "")
            + (f"; trainer overrides: {' '.join(c0.run_args)}" if c0.run_args else "") + ".",
            "Ours: mean ± standard error over seeds (returns in the paper's units, x 10^3 for the MuJoCo envs); "
            "the paper's cell (3M steps / the protocol's budget, 10 seeds) beside it. "
@@ -187,6 +187,15 @@ def write_report(args: Args, budget: Budget, cells: list[Cell], status: dict, *,
     common.write_text_atomic(out / f"{report_name(args)}.md", text)
     common.write_json_atomic(out / f"{report_name(args)}.json", result)
     return text
+
+
+def _sweeps_alpha(c: Cell) -> bool:
+    """Whether the cell's algo sweeps alpha (its registry entry's ``sweep``: expectrl)."""
+    try:
+        entry = algos_lib.get(c.algo)
+    except KeyError:
+        return False
+    return entry.sweeps(c.algo) and entry.sweep.key == "alpha"
 
 
 def _alphas_text(cells: list[Cell], default) -> str:

@@ -261,6 +261,18 @@ def test_one_report_over_the_invocations_of_one_out(tmp_path, monkeypatch):
         reproduce.run(argv(tmp_path, "methods=auto", "seeds=3"))
 
 
+def test_the_header_names_alphas_only_with_an_alpha_sweep(tmp_path):
+    """A campaign with no method that sweeps alpha (methods=td3) has no "ExpectRL alphas" in its
+    header; one with expectrl has."""
+    args, extra = reproduce.parse(argv(tmp_path, "methods=td3"))
+    _, (td3,) = reproduce.make_cells(args, extra)
+    fake_finished_cell(Path(args.out), td3)
+    assert reproduce.run(argv(tmp_path, "methods=td3")) == 0  # finished: trains nothing
+    header = next(line for line in (Path(args.out) / "table1_reduced.md").read_text().splitlines()
+                  if line.startswith("Budget:"))
+    assert "alphas" not in header and header.startswith("Budget: 600 env steps per run, 2 seeds")
+
+
 def test_value_bias_along_training_figure(tmp_path, monkeypatch):
     """figures/<env>_value_bias_along_training.png: a row per method / alpha, a line per seed of
     the evaluations' Q, G and relative bias (evals.jsonl, then eval.json at the cell's last step)
