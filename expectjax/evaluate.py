@@ -69,7 +69,7 @@ from expectjax.evaluation.runner import (  # noqa: F401  (re-exported)
     run_slots,
 )
 from expectjax.io import write_json_atomic, write_text_atomic
-from expectjax.layout import RunFolder
+from expectjax.layout import RunFolder, sweep_columns_of, swept
 
 __all__ = [
     "Evaluator",
@@ -346,7 +346,7 @@ def evaluate_runs(loaded: LoadedRuns, folder, grid: int = 10, episodes: int = 30
     s = summarize(grid_ret) if not nominal_only else None
     out_runs = []
     for i, r in enumerate(loaded.runs):
-        row = {"index": r["index"], "seed": r["seed"], "alpha": r.get("alpha"), "name": r["name"],
+        row = {"index": r["index"], "seed": r["seed"], **sweep_columns_of(r), "name": r["name"],
                "head": int(chosen[i]),
                "nominal": {"mean": _num(nom_ret[i].mean()), "std": _num(nom_ret[i].std()), "episodes": episodes}}
         if value:
@@ -418,7 +418,7 @@ def compare_engines(res_m: dict, res_c: dict, arrays_m: dict, arrays_c: dict) ->
     runs = []
     for i, (m, c) in enumerate(zip(res_m["runs"], res_c["runs"])):
         diff = lambda a, b: None if a is None or b is None else _num(b - a)  # noqa: E731
-        row = {"index": m["index"], "seed": m["seed"], "alpha": m["alpha"], "name": m["name"],
+        row = {"index": m["index"], "seed": m["seed"], **sweep_columns_of(m), "name": m["name"],
                "head": {"mjx": m["head"], "mujoco": c["head"]},
                "nominal": {"mjx": m["nominal"]["mean"], "mujoco": c["nominal"]["mean"],
                            "difference": diff(m["nominal"]["mean"], c["nominal"]["mean"])}}
@@ -478,9 +478,10 @@ def _csv_text(result: dict, grid_ret: np.ndarray, nom_ret: np.ndarray) -> str:
     names = result["set"]["names"]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["run", "seed", "alpha", *names, "mean_return", "std_return"])
+    sweeps = [swept(r) for r in result["runs"]]  # the swept key's column: alpha, or the family's own key
+    w.writerow(["run", "seed", next((s[0] for s in sweeps if s is not None), "alpha"), *names, "mean_return", "std_return"])
     for i, r in enumerate(result["runs"]):
-        alpha = "" if r["alpha"] is None else r["alpha"]
+        alpha = "" if sweeps[i] is None else sweeps[i][1]
         if result["nominal_only"]:
             w.writerow([r["index"], r["seed"], alpha, *result["set"]["reference"], nom_ret[i].mean(), nom_ret[i].std()])
             continue

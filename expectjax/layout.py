@@ -3,7 +3,8 @@
 ::
 
     config.json          the resolved config
-    runs.json            the runs (index, seed, alpha, name) in program order
+    runs.json            the runs (index, seed, alpha, name) in program order; a family that
+                         sweeps a key other than alpha: also hyper, {key: value}
     metrics.jsonl        one line per (chunk, run)
     evals.jsonl          eval_every=N: one line per (evaluation, run)
     tb/                  TensorBoard event files (tensorboard=true)
@@ -13,6 +14,19 @@
     eval.json, eval.csv  eval=true or ``python -m expectjax.evaluate``
     eval_mujoco.json, eval_mujoco.csv   ``python -m expectjax.evaluate engine=mujoco`` (C MuJoCo)
     eval_engines.json    ``engine=both``: MJX and C MuJoCo side by side
+
+A run's row (runs.json, and the per-run rows of metrics.jsonl, evals.jsonl, eval.json and
+eval_engines.json) names its swept value in one of two ways; ``alpha`` means what it meant in
+every folder written before a family could sweep another key, so those read as they did:
+
+* ``alpha``: the run's expectile level where its family sweeps ``alpha`` (expectrl, expectsac);
+  null for an algo without a sweep (td3, auto, m2td3, sac, ...);
+* where the family sweeps another key (``Entry.sweep.key``), ``alpha`` is null and ``hyper`` is
+  ``{key: value}`` (the run's value of it: ``Learner.init``'s ``hyper``).
+
+The run's ``name`` (its parameter file, summary.json's ``final_return``, TensorBoard's run) is
+``seed<s>`` then ``_<key><value>`` for a sweep (``seed0_alpha0.3``). :func:`swept` reads either
+form; :func:`sweep_label` names a run's group (``alpha=0.3``).
 """
 
 from __future__ import annotations
@@ -20,8 +34,47 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
+from typing import Optional
 
-__all__ = ["RunFolder"]
+__all__ = ["RunFolder", "sweep_columns", "swept", "sweep_columns_of", "sweep_label", "run_name"]
+
+
+def sweep_columns(key: Optional[str], value: Optional[float]) -> dict:
+    """A run row's columns naming its swept value: ``{"alpha": value}`` for an alpha sweep and
+    ``{"alpha": None}`` for none (``key`` None or ``value`` None), ``{"alpha": None, "hyper":
+    {key: value}}`` for a sweep of another key."""
+    if value is None or key is None:
+        return {"alpha": None}
+    if key == "alpha":
+        return {"alpha": value}
+    return {"alpha": None, "hyper": {key: value}}
+
+
+def swept(row) -> Optional[tuple[str, float]]:
+    """``(key, value)`` of a run row's swept value (either form of :func:`sweep_columns`), None
+    for a run of an algo without a sweep."""
+    hyper = row.get("hyper")
+    if hyper:
+        (k, v), = hyper.items()
+        return k, v
+    return None if row.get("alpha") is None else ("alpha", row["alpha"])
+
+
+def sweep_columns_of(row) -> dict:
+    """The sweep columns of ``row``, to carry into a row derived from it (eval.json's from runs.json's)."""
+    s = swept(row)
+    return sweep_columns(*s) if s is not None else {"alpha": None}
+
+
+def sweep_label(row) -> Optional[str]:
+    """``key=value`` of a run row's sweep (``alpha=0.3``); None without one."""
+    s = swept(row)
+    return None if s is None else f"{s[0]}={s[1]:g}"
+
+
+def run_name(seed: int, sweep: Optional[tuple[str, float]] = None) -> str:
+    """A run's name: ``seed<s>`` and, for a sweep ``(key, value)``, ``_<key><value>``."""
+    return f"seed{seed}" + ("" if sweep is None else f"_{sweep[0]}{sweep[1]:g}")
 
 
 @dataclasses.dataclass(frozen=True)

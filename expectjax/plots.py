@@ -33,6 +33,8 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import EngFormatter
 
+from expectjax.layout import sweep_columns_of, sweep_label
+
 __all__ = [
     "return_vs_param",
     "heatmaps",
@@ -167,12 +169,13 @@ def _edges(c):
 def curves_from_metrics(rows: Sequence[Mapping], *, key: str = "return", group=None) -> dict[str, Curve]:
     """Learning curves from ``metrics.jsonl`` rows: mean and standard error over runs per step.
 
-    ``group(row) -> label`` picks the curve of a row (default: ``alpha=<a>`` when the row has
-    an alpha, else ``"all"``); rows whose ``key`` is null (no finished episode in that chunk)
-    are left out of that step.
+    ``group(row) -> label`` picks the curve of a row (default: ``<key>=<value>`` of the row's
+    swept key, ``alpha=0.3`` for an alpha sweep, ``expectjax.layout.sweep_label``; ``"all"``
+    without one); rows whose ``key`` is null (no finished episode in that chunk) are left out of
+    that step.
     """
     if group is None:
-        group = lambda r: "all" if r.get("alpha") is None else f"alpha={r['alpha']:g}"  # noqa: E731
+        group = lambda r: sweep_label(r) or "all"  # noqa: E731
     by: dict[str, dict[int, list]] = {}
     for r in rows:
         v = r.get(key)
@@ -294,11 +297,11 @@ def value_estimates_from_evals(rows: Sequence[Mapping], final: Optional[Mapping]
     ``value_bias`` entry, plus ``final`` (an eval.json dict) as the point at ``final_step``.
     ``group(row) -> label`` as in :func:`curves_from_metrics`."""
     if group is None:
-        group = lambda r: "all" if r.get("alpha") is None else f"alpha={r['alpha']:g}"  # noqa: E731
+        group = lambda r: sweep_label(r) or "all"  # noqa: E731
     pts: dict[str, dict[int, list]] = {}
     rows = [r for r in rows if r.get("value_bias")]
     if final is not None and final_step is not None:
-        rows = rows + [{"step": final_step, "alpha": r.get("alpha"), "value_bias": r["value_bias"]}
+        rows = rows + [{"step": final_step, **sweep_columns_of(r), "value_bias": r["value_bias"]}
                        for r in final.get("runs", []) if r.get("value_bias")]
     for r in rows:
         vb = r["value_bias"]
@@ -357,7 +360,7 @@ def value_bias_by_run(evals: Sequence[Mapping], final: Optional[Mapping] = None,
     ``group(row) -> label`` as in :func:`curves_from_metrics`; a run is keyed by its ``seed``
     (its ``run`` index where it has none)."""
     if group is None:
-        group = lambda r: "all" if r.get("alpha") is None else f"alpha={r['alpha']:g}"  # noqa: E731
+        group = lambda r: sweep_label(r) or "all"  # noqa: E731
     seed = lambda r: int(r["seed"] if r.get("seed") is not None else r["run"])  # noqa: E731
     ev = [r for r in evals if r.get("value_bias")]
     if final is not None and final_step is not None:

@@ -5,7 +5,7 @@ trainer, trains every run (seed x alpha) in one compiled program, chunk by chunk
 output folder per invocation (file names: :class:`expectjax.layout.RunFolder`):
 
     config.json        the resolved config
-    runs.json          the runs (index, seed, alpha) in program order
+    runs.json          the runs (index, seed, swept value, name) in program order
     metrics.jsonl      one line per (chunk, run): step, return, losses, arm probabilities
     tb/                TensorBoard event files (tensorboard=true)
     params/run*.msgpack  final actor and critic parameters per run (flax msgpack)
@@ -36,7 +36,7 @@ from expectjax.config import Config
 from expectjax.envs.registry import make_env  # noqa: F401  (also expectjax.run.make_env)
 from expectjax.errors import CheckpointLayoutError, ConfigError, NonFiniteError
 from expectjax.io import write_bytes_atomic, write_json_atomic, write_text_atomic
-from expectjax.layout import RunFolder
+from expectjax.layout import RunFolder, run_name, sweep_columns
 from expectjax.memory_plan import plan_memory
 from expectjax.sinks import (ChunkReport, Every, MetricsFile, ProgressBar, StopFlag, StopWithParent, TensorBoard,
                              finite_or_none, metric_rows)
@@ -63,27 +63,41 @@ def _help() -> str:
 class RunSpec:
     index: int
     seed: int
-    alpha: Optional[float]  # the family's swept value (Entry.sweep: alpha), None for an algo without a sweep
+    value: Optional[float]  # the run's value of the family's swept key, None for an algo without a sweep
+    key: str = "alpha"  # the swept key (Entry.sweep.key)
+
+    @property
+    def alpha(self) -> Optional[float]:
+        """The run's alpha where the family sweeps alpha (expectrl, expectsac), else None."""
+        return self.value if self.key == "alpha" else None
+
+    @property
+    def columns(self) -> dict:
+        """The row columns naming the swept value (``expectjax.layout.sweep_columns``)."""
+        return sweep_columns(self.key, self.value)
 
     @property
     def name(self) -> str:
-        return f"seed{self.seed}" + ("" if self.alpha is None else f"_alpha{self.alpha:g}")
+        return run_name(self.seed, None if self.value is None else (self.key, self.value))
 
 
 def run_specs(c: Config) -> list[RunSpec]:
-    """Runs in program order: alpha-major (the family's sweep, ``algos.sweep_values``), then seed."""
+    """Runs in program order: sweep-major (the family's swept key, ``algos.sweep_values``), then seed."""
     from expectjax import algos as algos_lib
 
+    entry = algos_lib.get(c.algo)
+    key = entry.sweep.key if entry.sweeps(c.algo) else "alpha"
     specs = []
-    for alpha in algos_lib.sweep_values(c):
+    for value in algos_lib.sweep_values(c):
         for s in range(c.seed, c.seed + c.seeds):
-            specs.append(RunSpec(len(specs), s, alpha))
+            specs.append(RunSpec(len(specs), s, value, key))
     return specs
 
 
 def run_rows(specs: Sequence[RunSpec]) -> list[dict]:
-    """runs.json: one row (index, seed, alpha, name) per run, in program order."""
-    return [dataclasses.asdict(s) | {"name": s.name} for s in specs]
+    """runs.json: one row (index, seed, the swept value's columns, name) per run, in program order
+    (``expectjax.layout``: ``alpha``, and ``hyper`` for a sweep of another key)."""
+    return [{"index": s.index, "seed": s.seed, **s.columns, "name": s.name} for s in specs]
 
 
 def default_out(c: Config) -> Path:
@@ -139,7 +153,7 @@ class Session:
         self.env = make_env(c)
         self.trainer = make_train(c, self.env)
         keys = jnp.stack([jax.random.key(s.seed) for s in self.specs])
-        hyper = self.trainer.hyper([s.alpha for s in self.specs])  # one row per run; {} without a sweep
+        hyper = self.trainer.hyper([s.value for s in self.specs])  # one row per run; {} without a sweep
         init = jax.vmap(self.trainer.init)
 
         # --- sharding (docs/sharding.md): the runs, padded to a multiple of the devices by repeating
@@ -223,7 +237,7 @@ class Session:
     def check_finite(self, m: dict, step: int) -> None:
         bad = np.nonzero(~np.asarray(m["finite"], bool))[0]
         if bad.size:
-            names = ", ".join(f"run {self.specs[i].index} (seed {self.specs[i].seed}, alpha {self.specs[i].alpha})" for i in bad)
+            names = ", ".join(f"run {s.index} (seed {s.seed}, {s.key} {s.value})" for s in (self.specs[i] for i in bad))
             good = self.ckpt.steps() if self.ckpt is not None else []
             where = f"the last good checkpoint is step {good[-1]} in {self.folder.checkpoints} (resume=" \
                     f"{self.out} continues from it)" if good else "no checkpoint was written yet"
@@ -338,7 +352,7 @@ class Session:
         grid = evaluate.summarize(grid_ret) if len(points) else None
         with open(self.folder.evals, "a") as f:
             for s in self.specs:
-                row = {"step": step, "run": s.index, "seed": s.seed, "alpha": s.alpha,
+                row = {"step": step, "run": s.index, "seed": s.seed, **s.columns,
                        "nominal": finite_or_none(nominal[s.index]),
                        "worst": None if grid is None else finite_or_none(grid["worst"][s.index]),
                        "average": None if grid is None else finite_or_none(grid["average"][s.index]),

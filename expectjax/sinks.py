@@ -18,6 +18,8 @@ from typing import Optional
 
 import numpy as np
 
+from expectjax.layout import run_name, swept
+
 __all__ = ["ChunkReport", "Sink", "MetricsFile", "TensorBoard", "ProgressBar", "Every", "StopWithParent", "StopFlag",
            "metric_rows", "finite_or_none"]
 
@@ -43,7 +45,7 @@ class ChunkReport:
     step: int  # env steps per run after the chunk
     prev_step: int  # ... before it
     final: bool  # the run's last chunk
-    rows: list  # one dict per run: step, run, seed, alpha, time and every metric of the chunk (lists for vectors)
+    rows: list  # one dict per run: step, run, seed, alpha [, hyper] (expectjax.layout), time, every metric (lists for vectors)
     steps_per_s: float  # env steps per second over all runs, this session
     mean_return: Optional[float]  # the mean over runs of each run's last finite episode return
 
@@ -52,7 +54,7 @@ def metric_rows(specs, m: dict, step: int, elapsed: float) -> list:
     """One row per run from the chunk's metrics (every key the algorithm returns but the guard's)."""
     rows = []
     for s in specs:
-        row = {"step": step, "run": s.index, "seed": s.seed, "alpha": s.alpha, "time": elapsed}
+        row = {"step": step, "run": s.index, "seed": s.seed, **s.columns, "time": elapsed}
         for k, v in m.items():
             if k == "finite":
                 continue
@@ -91,7 +93,7 @@ class TensorBoard(Sink):
     """Every scalar metric as ``RUN/name``; a vector metric as ``RUN/name/i`` per component
     (flattened), whatever the algorithm logs."""
 
-    SKIP = ("step", "run", "seed", "alpha", "time")
+    SKIP = ("step", "run", "seed", "alpha", "hyper", "time")
 
     def __init__(self, folder: Path):
         from tensorboardX import SummaryWriter
@@ -100,7 +102,7 @@ class TensorBoard(Sink):
 
     def __call__(self, report):
         for row in report.rows:
-            name = f"seed{row['seed']}" + ("" if row["alpha"] is None else f"_alpha{row['alpha']:g}")
+            name = run_name(row["seed"], swept(row))
             for k, v in row.items():
                 if k in self.SKIP or v is None:
                     continue

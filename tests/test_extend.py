@@ -3,7 +3,8 @@ plus its registry entry, a new env one record plus its class.
 
 The module below is the whole of a new algorithm, DDPG (one critic, L2 loss, an actor step and
 target update after every critic step), built from the engine's pieces (``networks``,
-``losses``, ``replay``, ``algos.base``), with one config key of its own. The env is the point
+``losses``, ``replay``, ``algos.base``), with two config keys of its own, one of them swept over
+runs in one program (its targets' polyak step, ``ddpg_tau=0.005,0.02``, as expectrl sweeps alpha). The env is the point
 mass on a spring, a class of a few lines over the toy. Both are registered
 (``algos.register``, ``envs.register``) and nothing else of the package is touched; the family
 trains through the run shell (``make_train`` under it), writes a complete run folder, is
@@ -15,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from typing import Any
+from typing import Any, List, Optional
 
 import jax
 import jax.numpy as jnp
@@ -55,6 +56,7 @@ class DDPGKeys:
     """DDPG's own keys."""
 
     ddpg_expl_noise: float = key(0.2, "std of DDPG's Gaussian exploration noise (the common expl_noise is TD3's)")
+    ddpg_tau: Optional[List[float]] = key(None, "polyak step(s) of DDPG's targets (default 0.005); ddpg_tau=0.005,0.02 sweeps in one program")
 
 
 @struct.dataclass
@@ -65,6 +67,7 @@ class DDPGState:
     critic_targ: Any
     actor_opt: Any
     critic_opt: Any
+    tau: Any  # the run's swept polyak step (hyper["ddpg_tau"])
 
 
 def make_ddpg(config, env) -> Learner:
@@ -76,10 +79,10 @@ def make_ddpg(config, env) -> Learner:
     def act(params, obs, head):
         return actor.apply(params, obs)[..., 0, :]
 
-    def init(keys, hyper) -> DDPGState:  # no swept hyperparameter: ``hyper`` is not read
+    def init(keys, hyper) -> DDPGState:  # hyper: {"ddpg_tau": this run's value} (the entry's Sweep)
         obs, a = jnp.zeros((env.observation_size,)), jnp.zeros((env.action_size,))
         pa, pc = actor.init(keys[0], obs), critic.init(keys[1], obs, a)
-        return DDPGState(pa, pc, pa, pc, actor_tx.init(pa), critic_tx.init(pc))
+        return DDPGState(pa, pc, pa, pc, actor_tx.init(pa), critic_tx.init(pc), jnp.float32(hyper["ddpg_tau"]))
 
     def explore(ls, slots, obs, k):
         a = act(ls.actor, obs, 0)
@@ -101,8 +104,8 @@ def make_ddpg(config, env) -> Learner:
         loss, g = jax.value_and_grad(lambda p: losses.actor_loss(critic.apply(ls.critic, b.obs, act(p, b.obs, 0))))(ls.actor)
         up, opt = actor_tx.update(g, ls.actor_opt, ls.actor)
         pa = optax.apply_updates(ls.actor, up)
-        return ls.replace(actor=pa, actor_opt=opt, actor_targ=optax.incremental_update(pa, ls.actor_targ, c.tau),
-                          critic_targ=optax.incremental_update(ls.critic, ls.critic_targ, c.tau)), loss
+        return ls.replace(actor=pa, actor_opt=opt, actor_targ=optax.incremental_update(pa, ls.actor_targ, ls.tau),
+                          critic_targ=optax.incremental_update(ls.critic, ls.critic_targ, ls.tau)), loss
 
     def update(ls, rb, k):
         def one(ls, k):
@@ -131,10 +134,12 @@ def make_ddpg(config, env) -> Learner:
 def _validate_ddpg(c) -> None:
     if c.ddpg_expl_noise < 0:
         raise config_lib.ConfigError(f"ddpg_expl_noise must be >= 0; got {c.ddpg_expl_noise}")
+    if not all(0.0 < t <= 1.0 for t in c.ddpg_tau or ()):
+        raise config_lib.ConfigError(f"ddpg_tau values must lie in (0, 1]; got {c.ddpg_tau}")
 
 
 DDPG = algos.Entry(names=("ddpg",), make=make_ddpg, summary="ddpg (one critic, L2, an actor step per critic step)",
-                   title="DDPG", keys=DDPGKeys, validate=_validate_ddpg,
+                   title="DDPG", keys=DDPGKeys, validate=_validate_ddpg, sweep=algos.Sweep("ddpg_tau", 0.005, ("ddpg",)),
                    smoke=lambda: dict(env="spring", steps=2000, learning_starts=500, hidden=[16, 16]))
 
 TINY = dict(env="spring", algo="ddpg", steps=1200, learning_starts=400, train_freq=100, gradient_steps=20, num_envs=4,
@@ -163,14 +168,22 @@ def test_a_registered_family_and_env_are_known_everywhere(registered):
     assert isinstance(envs.make("spring"), Spring) and envs.make("spring").stiffness == 0.5
     assert config_lib.make(**{**TINY, "dr": True}).dr  # the record's capability: a set to randomise
     assert run.run_specs(c)[0].alpha is None and len(run.run_specs(config_lib.make(**{**TINY, "seeds": 3}))) == 3
+    specs = run.run_specs(config_lib.make(**{**TINY, "seeds": 2, "ddpg_tau": [0.005, 0.02]}))
+    assert [(s.seed, s.key, s.value, s.name) for s in specs] == [
+        (0, "ddpg_tau", 0.005, "seed0_ddpg_tau0.005"), (1, "ddpg_tau", 0.005, "seed1_ddpg_tau0.005"),
+        (0, "ddpg_tau", 0.02, "seed0_ddpg_tau0.02"), (1, "ddpg_tau", 0.02, "seed1_ddpg_tau0.02")]
+    assert run.run_specs(c)[0].name == "seed0_ddpg_tau0.005"  # the sweep's default value
     for bad, needle in (({"ddpg_expl_noise": -1.0}, "ddpg_expl_noise must be >= 0"),
                         ({"alpha": [0.3]}, "alpha applies to algo=expectrl|expectsac only"),
                         ({"eta": 0.5}, "eta applies to algo=td3|td3_single|expectrl|auto only"),
-                        ({"flat_update": True}, "flat_update=true applies to the TD3 family")):
+                        ({"flat_update": True}, "flat_update=true applies to the TD3 family"),
+                        ({"ddpg_tau": [0.0]}, r"ddpg_tau values must lie in \(0, 1\]")):
         with pytest.raises(config_lib.ConfigError, match=needle):
             config_lib.make(**{**TINY, **bad})
     with pytest.raises(config_lib.ConfigError, match="ddpg_expl_noise applies to algo=ddpg only"):
         config_lib.make(env="pointmass", algo="td3", ddpg_expl_noise=0.3)
+    with pytest.raises(config_lib.ConfigError, match="ddpg_tau applies to algo=ddpg only"):
+        config_lib.make(env="pointmass", algo="td3", ddpg_tau=[0.01])
     with pytest.raises(config_lib.ConfigError, match="algo=m2td3 needs an uncertainty set"):
         config_lib.make(env="hopper", algo="m2td3")
     assert config_lib.make(env="spring", algo="m2td3").env == "spring"  # asked of the record, not a name list
@@ -178,7 +191,7 @@ def test_a_registered_family_and_env_are_known_everywhere(registered):
     algo_line = next(line for line in text.splitlines() if line.startswith("  algo="))
     assert "| expectsac | ddpg (one critic, L2, an actor step per critic step); expectjax/algos" in algo_line
     assert algo_line.endswith("sac_single, expectsac, ddpg]")
-    assert "ddpg only (expectjax/algos; default preset=paper):" in text
+    assert "ddpg only (expectjax/algos; default preset=paper; sweeps ddpg_tau= for algo=ddpg):" in text
     assert "  ddpg_expl_noise=0.2  std of DDPG's Gaussian exploration noise" in text
     assert config_lib.make(algo="ddpg", preset="smoke").env == "spring"
     with pytest.raises(ValueError, match="registered already"):
@@ -188,16 +201,36 @@ def test_a_registered_family_and_env_are_known_everywhere(registered):
 
 
 def test_the_family_trains_and_evaluates_through_the_run_shell(registered, tmp_path):
-    from expectjax import run
+    """Two seeds at each of two values of the family's own swept key, in one program: every file
+    names the runs by that key (runs.json's ``hyper``, the run names, eval.csv's column, the
+    plots' groups)."""
+    from expectjax import plots, run
+    from expectjax.layout import RunFolder, sweep_label
 
     out = tmp_path / "ddpg"
     argv = [f"{k}={config_lib._dump(v)}" for k, v in TINY.items()]
-    assert run.main(argv + ["seeds=2", "progress=false", "tensorboard=false", "eval=true", "eval_grid=2",
-                            "eval_episodes=2", f"out={out}"]) == 0
-    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [r["step"] for r in rows] == [400, 400, 800, 800, 1200, 1200]
-    assert rows[1]["critic_loss"] is None and all(r["critic_loss"] is not None and r["episodes"] > 0 for r in rows[2:])
-    assert sorted(p.name for p in (out / "params").iterdir()) == ["run0_seed0.msgpack", "run1_seed1.msgpack"]
-    ev = json.loads((out / "eval.json").read_text())
-    assert ev["algo"] == "ddpg" and len(ev["runs"]) == 2 and all(r["worst"] is not None for r in ev["runs"])
-    assert json.loads((out / "config.json").read_text())["ddpg_expl_noise"] == 0.2
+    assert run.main(argv + ["seeds=2", "ddpg_tau=0.005,0.02", "progress=false", "tensorboard=false", "eval=true",
+                            "eval_grid=2", "eval_every=800", "eval_episodes=2", f"out={out}"]) == 0
+    rf = RunFolder(out)
+    names = ["seed0_ddpg_tau0.005", "seed1_ddpg_tau0.005", "seed0_ddpg_tau0.02", "seed1_ddpg_tau0.02"]
+    taus = [0.005, 0.005, 0.02, 0.02]
+    assert rf.read_runs() == [{"index": i, "seed": i % 2, "alpha": None, "hyper": {"ddpg_tau": t}, "name": n}
+                              for i, (t, n) in enumerate(zip(taus, names))]
+    rows = rf.read_jsonl(rf.metrics)
+    assert [r["step"] for r in rows] == [400] * 4 + [800] * 4 + [1200] * 4
+    assert [r["hyper"] for r in rows[:4]] == [{"ddpg_tau": t} for t in taus] and all(r["alpha"] is None for r in rows)
+    assert rows[1]["critic_loss"] is None and all(r["critic_loss"] is not None and r["episodes"] > 0 for r in rows[4:])
+    assert sorted(p.name for p in rf.params_dir.iterdir()) == sorted(f"run{i}_{n}.msgpack" for i, n in enumerate(names))
+    assert list(rf.read_summary()["final_return"]) == names
+    ev = rf.read_eval()
+    assert ev["algo"] == "ddpg" and len(ev["runs"]) == 4 and all(r["worst"] is not None for r in ev["runs"])
+    assert [(r["name"], r["alpha"], r["hyper"]) for r in ev["runs"]] == [(n, None, {"ddpg_tau": t}) for n, t in zip(names, taus)]
+    assert rf.eval_csv.read_text().splitlines()[0].startswith("run,seed,ddpg_tau,")
+    assert rf.eval_csv.read_text().splitlines()[1].startswith("0,0,0.005,")
+    evals = rf.read_jsonl(rf.evals)
+    assert [(r["step"], r["hyper"]) for r in evals] == [(800, {"ddpg_tau": t}) for t in taus]
+    labels = ["ddpg_tau=0.005", "ddpg_tau=0.02"]
+    assert sorted(plots.curves_from_metrics(rows)) == labels and sorted({sweep_label(r) for r in ev["runs"]}) == labels
+    assert sorted(plots.value_estimates_from_evals(evals, ev, 1200)) == labels
+    cfg = rf.read_config()
+    assert cfg["ddpg_expl_noise"] == 0.2 and cfg["ddpg_tau"] == [0.005, 0.02]

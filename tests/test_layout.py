@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from expectjax import io as xio
-from expectjax.layout import RunFolder
+from expectjax.layout import RunFolder, run_name, sweep_columns, sweep_columns_of, sweep_label, swept
 
 
 def test_run_folder_names(tmp_path):
@@ -23,6 +23,20 @@ def test_run_folder_names(tmp_path):
     rf.metrics.write_text('{"step": 1}\n\n{"step": 2}\n')
     assert rf.is_run_folder() and rf.read_config() == {"env": "pointmass"}
     assert [r["step"] for r in rf.read_jsonl(rf.metrics)] == [1, 2]
+
+
+def test_a_run_row_names_its_swept_key():
+    """runs.json's columns: ``alpha`` for an alpha sweep and for none (as folders always had),
+    ``hyper`` for a sweep of another key; the readers take either."""
+    old = [{"index": 0, "seed": 0, "alpha": 0.3, "name": "seed0_alpha0.3"}, {"index": 0, "seed": 0, "alpha": None, "name": "seed0"}]
+    assert [swept(r) for r in old] == [("alpha", 0.3), None] and [sweep_label(r) for r in old] == ["alpha=0.3", None]
+    assert [run_name(r["seed"], swept(r)) for r in old] == [r["name"] for r in old]
+    assert sweep_columns("alpha", 0.3) == {"alpha": 0.3} and sweep_columns("alpha", None) == {"alpha": None}
+    assert sweep_columns(None, None) == {"alpha": None}
+    row = sweep_columns("ddpg_tau", 0.02)
+    assert row == {"alpha": None, "hyper": {"ddpg_tau": 0.02}} and swept(row) == ("ddpg_tau", 0.02)
+    assert sweep_label(row) == "ddpg_tau=0.02" and run_name(1, swept(row)) == "seed1_ddpg_tau0.02"
+    assert [sweep_columns_of(r) for r in (*old, {**row, "seed": 1})] == [{"alpha": 0.3}, {"alpha": None}, row]
 
 
 def test_atomic_writers(tmp_path):

@@ -7,7 +7,8 @@ A cell is a folder with the ``evals.jsonl`` that ``python -m expectjax.run eval_
 writes (one line per run and evaluation: step, seed, alpha, nominal, value_bias) and, where
 present, the final evaluation (``eval.json``, at ``config.json``'s ``steps``), e.g. a
 campaign cell ``experiments/results/reproduction/cells/hopper/expectrl``. Rows are matched on
-(alpha, step); ``steps=`` keeps those steps (default: every step both cells evaluated),
+(alpha, step): the swept value (``expectjax.layout.swept``: alpha, or the family's own swept
+key, which then names the column) and the step; ``steps=`` keeps those steps (default: every step both cells evaluated),
 ``seeds=common`` keeps the seeds both cells ran (a like-for-like pairing of equal seeds; the
 default ``all`` uses every seed of each side). Per row: mean +- s.e. over seeds of the
 deterministic nominal return and of the relative value bias (critic Q minus the discounted
@@ -34,13 +35,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from experiments import common  # noqa: E402
 from expectjax.io import write_text_atomic  # noqa: E402
-from expectjax.layout import RunFolder  # noqa: E402
+from expectjax.layout import RunFolder, sweep_columns, swept  # noqa: E402
 
 KEYS = {"A", "B", "label_a", "label_b", "steps", "seeds", "out"}
 
 
 def read_evals(cell: Path) -> dict:
-    """{(alpha, step): {seed: (nominal, rel_bias)}} from a cell's evals.jsonl and eval.json."""
+    """{(swept, step): {seed: (nominal, rel_bias)}} from a cell's evals.jsonl and eval.json
+    (``swept``: ``(key, value)`` of the run's sweep, ``("alpha", 0.2)``; None without one)."""
     rf = RunFolder(Path(cell))
     if not rf.evals.is_file():
         raise common.ArgError(f"{cell}: no evals.jsonl (a cell trained with eval_every=...)")
@@ -50,20 +52,21 @@ def read_evals(cell: Path) -> dict:
 
     rows: dict = defaultdict(dict)
     for r in rf.read_jsonl(rf.evals):
-        rows[(r.get("alpha"), int(r["step"]))][int(r["seed"])] = row(r["nominal"], r.get("value_bias"))
+        rows[(swept(r), int(r["step"]))][int(r["seed"])] = row(r["nominal"], r.get("value_bias"))
     if rf.eval_json.is_file() and rf.config.is_file():  # the final evaluation, at the run's last step
         step = int(rf.read_config()["steps"])
         for r in rf.read_eval()["runs"]:
-            rows[(r.get("alpha"), step)].setdefault(int(r["seed"]), row(r["nominal"]["mean"], r.get("value_bias")))
+            rows[(swept(r), step)].setdefault(int(r["seed"]), row(r["nominal"]["mean"], r.get("value_bias")))
     return dict(rows)
 
 
 def compare(a: dict, b: dict, steps=None, common_seeds: bool = False) -> list[dict]:
-    """One row per (alpha, step) present in both cells (and in ``steps`` when given)."""
+    """One row per (swept value, step) present in both cells (and in ``steps`` when given); the
+    swept value as the run rows name it (``alpha``, or ``hyper`` for another key)."""
     from scipy import stats
 
     out = []
-    keys = sorted(set(a) & set(b), key=lambda k: (float("nan") if k[0] is None else k[0], k[1]))
+    keys = sorted(set(a) & set(b), key=lambda k: (("", float("nan")) if k[0] is None else k[0], k[1]))
     for k in keys:
         if steps is not None and k[1] not in steps:
             continue
@@ -79,7 +82,7 @@ def compare(a: dict, b: dict, steps=None, common_seeds: bool = False) -> list[di
         bb = np.array([v[1] for v in sb.values()])
         p = float(stats.ttest_ind(na, nb, equal_var=False).pvalue)
         mdd = common.min_detectable_diff(float(na.std(ddof=1)), float(nb.std(ddof=1)), len(na), len(nb))
-        out.append({"alpha": k[0], "step": k[1], "seeds_a": sorted(sa), "seeds_b": sorted(sb),
+        out.append({**sweep_columns(*(k[0] or (None, None))), "step": k[1], "seeds_a": sorted(sa), "seeds_b": sorted(sb),
                     "nominal_a": common.stat(na), "nominal_b": common.stat(nb),
                     "rel_bias_a": common.stat(ba), "rel_bias_b": common.stat(bb),
                     "diff": float(na.mean() - nb.mean()), "welch_p": p, "mdd80": mdd,
@@ -92,11 +95,13 @@ def table(rows: list[dict], label_a: str, label_b: str) -> str:
     def ms(s, unit=1.0, nd=0):
         return f"{s['mean'] / unit:.{nd}f} ± {s['se'] / unit:.{nd}f}"
 
-    body = [[("-" if r["alpha"] is None else f"{r['alpha']:g}"), f"{r['step']:,}",
+    sweeps = [swept(r) for r in rows]
+    body = [[("-" if s is None else f"{s[1]:g}"), f"{r['step']:,}",
              f"{ms(r['nominal_a'])} (n={r['nominal_a']['n']})", f"{ms(r['nominal_b'])} (n={r['nominal_b']['n']})",
              f"{r['diff']:+.0f} (p={r['welch_p']:.2f}; MDE {r['mdd80']:.0f})",
-             ms(r["rel_bias_a"], nd=2), ms(r["rel_bias_b"], nd=2)] for r in rows]
-    return common.md_table(["alpha", "step", f"nominal, {label_a}", f"nominal, {label_b}", "A - B (Welch p; MDE 80 %)",
+             ms(r["rel_bias_a"], nd=2), ms(r["rel_bias_b"], nd=2)] for r, s in zip(rows, sweeps)]
+    key = next((s[0] for s in sweeps if s is not None), "alpha")  # the swept key's column
+    return common.md_table([key, "step", f"nominal, {label_a}", f"nominal, {label_b}", "A - B (Welch p; MDE 80 %)",
                             f"rel. bias, {label_a}", f"rel. bias, {label_b}"], body)
 
 
