@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any, Optional
 
 import numpy as np
 
+from expectjax import algos as algos_lib
 from experiments import common
 from experiments import paper_numbers as paper
 from experiments.campaign_cells import Cell, DerivedCell, cell_order, read_json
@@ -111,7 +112,7 @@ def write_report(args: Args, budget: Budget, cells: list[Cell], status: dict, *,
     c0 = cells[0]
     md += [f"Budget: {c0.steps:,} env steps per run, {c0.seeds} seeds, num_envs={c0.num_envs if args.table != 'numenvs' else args.num_envs_list}, "
            f"{c0.episodes} deterministic evaluation episodes" + ("" if c0.nominal_only else f" per point of the {c0.grid}-point grid")
-           + f"; ExpectRL alphas {_alphas_text(cells, args.alphas or budget.alphas)}"
+           + (f"; ExpectRL alphas {_alphas_text(cells, args.alphas or budget.alphas)}" if any(map(_sweeps_alpha, cells)) else "")
            + (f"; trainer overrides: {' '.join(c0.run_args)}" if c0.run_args else "") + ".",
            "Ours: mean ± standard error over seeds (returns in the paper's units, x 10^3 for the MuJoCo envs); "
            "the paper's cell (3M steps / the protocol's budget, 10 seeds) beside it. "
@@ -186,6 +187,15 @@ def write_report(args: Args, budget: Budget, cells: list[Cell], status: dict, *,
     common.write_text_atomic(out / f"{report_name(args)}.md", text)
     common.write_json_atomic(out / f"{report_name(args)}.json", result)
     return text
+
+
+def _sweeps_alpha(c: Cell) -> bool:
+    """Whether the cell's algo sweeps alpha (its registry entry's ``sweep``: expectrl)."""
+    try:
+        entry = algos_lib.get(c.algo)
+    except KeyError:
+        return False
+    return entry.sweeps(c.algo) and entry.sweep.key == "alpha"
 
 
 def _alphas_text(cells: list[Cell], default) -> str:
@@ -299,7 +309,7 @@ def bias_section(env_cells: dict, loaded: dict, unit: float) -> list[str]:
         for a in alphas:
             vals = {k: common.stat(bias_values(d, k, a)) for k in ("q", "g", "bias", "bias_min", "rel_bias", "q0", "g0")}
             label = c.label + (f" α={a:g}" if a is not None else "")
-            critic = {"td3": "Q1", "auto": "reported head"}.get(c.algo, "the one")
+            critic = algos_lib.critic_column(c.algo)
             rows.append([label, critic] + [f"{vals[k]['mean']:.1f} ± {vals[k]['se']:.1f}" for k in ("q", "g", "bias", "bias_min")]
                         + [f"{vals['rel_bias']['mean']:+.2f} ± {vals['rel_bias']['se']:.2f}"]
                         + [f"{vals[k]['mean']:.1f} ± {vals[k]['se']:.1f}" for k in ("q0", "g0")])

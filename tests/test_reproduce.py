@@ -247,6 +247,7 @@ def test_one_report_over_the_invocations_of_one_out(tmp_path, monkeypatch):
     assert "| ExpectRL (best α) >= TD3 twin critic | yes (beyond 2 SE) |" in md  # 35 ± 5 vs 15 ± 5
     assert "| AutoExpectRL >= TD3 twin critic | not in this campaign (auto) |" in md
     assert "| ExpectRL α=0.2 | the one |" in md  # the diagnostic's rows of the earlier cell
+    assert "| TD3 twin critic | Q1 |" in md  # the registry's critic_columns
     res = json.loads((out / "table1_reduced.json").read_text())
     assert list(res["cells"]) == ["pointmass/td3", "pointmass/expectrl"]
     assert res["envs"]["pointmass"]["orderings"]["ExpectRL (best α) >= TD3 twin critic"]["holds"] is True
@@ -258,6 +259,18 @@ def test_one_report_over_the_invocations_of_one_out(tmp_path, monkeypatch):
     # the next invocation of the same out= with other settings shared by the table is refused
     with pytest.raises(reproduce.common.ArgError, match=r"expectrl holds a finished cell of table=1 with other settings \(seeds\)"):
         reproduce.run(argv(tmp_path, "methods=auto", "seeds=3"))
+
+
+def test_the_header_names_alphas_only_with_an_alpha_sweep(tmp_path):
+    """A campaign with no method that sweeps alpha (methods=td3) has no "ExpectRL alphas" in its
+    header; one with expectrl has."""
+    args, extra = reproduce.parse(argv(tmp_path, "methods=td3"))
+    _, (td3,) = reproduce.make_cells(args, extra)
+    fake_finished_cell(Path(args.out), td3)
+    assert reproduce.run(argv(tmp_path, "methods=td3")) == 0  # finished: trains nothing
+    header = next(line for line in (Path(args.out) / "table1_reduced.md").read_text().splitlines()
+                  if line.startswith("Budget:"))
+    assert "alphas" not in header and header.startswith("Budget: 600 env steps per run, 2 seeds")
 
 
 def test_value_bias_along_training_figure(tmp_path, monkeypatch):
