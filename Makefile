@@ -12,9 +12,10 @@ install-latest:
 	$(PY) -m pip install --upgrade --upgrade-strategy eager -e ".[test]"
 
 # two to four worker processes, one test file each at a time (a file's compiled fixtures stay in
-# one worker); the workers share the session's compilation cache (tests/conftest.py)
+# one worker); the workers share the session's compilation cache (tests/conftest.py); the 25
+# slowest tests are listed at the end, so a CI log shows where the suite's time goes
 test:
-	$(PY) -m pytest -q -n auto --maxprocesses 4 --dist loadfile tests
+	$(PY) -m pytest -q -n auto --maxprocesses 4 --dist loadfile --durations=25 tests
 
 # the edit loop: the toy-env (pointmass) and pure tests, no MJX program compiled; under 3 minutes
 # on 2 CPU cores. `make test` (the whole suite) is what CI runs.
