@@ -6,6 +6,7 @@ results folder), the comparisons through :mod:`experiments.peer_stats`, the figu
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from typing import Any, Dict, List, Optional
 
@@ -18,9 +19,10 @@ from experiments.peer_stats import EQUIV_MARGIN, POWER, compare, mean_se, return
 
 
 def cmd_report(a: Args) -> int:
-    """summary.json, table.md, curves.csv and curves_<algo>.png. The two sides are compared at
-    the largest evaluation step both have (the final step once both finished), a side still
-    running (engine: all seeds, fewer steps) or cut short (SB3: fewer seeds) says so."""
+    """summary.json, table.md, curves.csv, curves_<algo>.png and a copy of the root's cross.json
+    (where restat reads it). The two sides are compared at the largest evaluation step both have
+    (the final step once both finished), a side still running (engine: all seeds, fewer steps)
+    or cut short (SB3: fewer seeds) says so."""
     root, res = Path(a.root), Path(a.results)
     res.mkdir(parents=True, exist_ok=True)
     cpu = cpu_seconds(root / "cpu.log")
@@ -49,6 +51,8 @@ def cmd_report(a: Args) -> int:
         summary["methods"][algo] = entry
         curves_figure(ct, f"{ENVS[a.env][1]}, {algo}", res / f"curves_{algo}.png")
     cross = root / "cross.json"
+    if cross.exists():  # beside summary.json, where restat reads it
+        shutil.copyfile(cross, res / "cross.json")
     md = report_tables(summary, json.loads(cross.read_text()) if cross.exists() else None)
     _write_json(res / "summary.json", summary)
     (res / "curves.csv").write_text("\n".join(csv) + "\n")

@@ -1114,7 +1114,7 @@ def test_cross_value_rows_use_each_policys_own_critics_and_report(tmp_path, monk
     assert d["welch"] == peer_sb3.welch(rel("expectjax"), rel("sb3"))
     assert "rel_bias_expectjax_minus_sb3" not in s["value_bias"]["td3_single"]  # one SB3 seed: no test
     # restat from the results folder: the same table; without value rows no value table at all
-    (res / "cross.json").write_text(json.dumps(cross))
+    assert json.loads((res / "cross.json").read_text()) == cross  # report put root's cross.json beside summary.json
     assert peer_sb3.main(["restat", f"results={res}"]) == 0 and (res / "table.md").read_text() == table
     (res / "cross.json").write_text(json.dumps({k: v for k, v in cross.items() if k != "value_rows"}))
     assert peer_sb3.main(["restat", f"results={res}"]) == 0
