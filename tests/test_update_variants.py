@@ -46,6 +46,22 @@ def test_variant_equals_plain_program(toy_expectrl, plain_run, variant):
     np.testing.assert_allclose(m1["critic_loss"], m0["critic_loss"], rtol=1e-4)
 
 
+def test_update_unroll_default_is_the_backends(toy_expectrl, monkeypatch):
+    """update_unroll=None, the default: 5 for the TD3 family on a GPU (the fastest exact row of
+    gpu_suite.sh bench, docs/performance.md), 1 on a CPU; an explicit value wins. Checked on the
+    lowered programs, so a default that stopped reaching the scan would fail here."""
+    from expectjax.algos.base import update_unroll
+
+    assert toy_config().update_unroll is None
+    start = toy_expectrl.start(SEEDS, ALPHAS)
+    text = lambda comp: comp.chunk.lower(start, 0, ITERS).as_text()  # noqa: E731
+    on_cpu, unrolled = text(toy_expectrl), text(Compiled(toy_config(algo="expectrl", update_unroll=5)))
+    assert on_cpu == text(Compiled(toy_config(algo="expectrl", update_unroll=1))) != unrolled
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert update_unroll(toy_config()) == 5 and update_unroll(toy_config(update_unroll=2)) == 2
+    assert text(Compiled(toy_config(algo="expectrl"))) == unrolled
+
+
 @pytest.fixture(scope="module")
 def fused_runs(toy_expectrl):
     """algo -> {variant: (start state, trained state)} for fused_adam=true and flat_update=true."""

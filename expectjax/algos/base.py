@@ -54,7 +54,22 @@ import jax.numpy as jnp
 
 from expectjax import replay
 
-__all__ = ["Learner", "reference_or_uniform_omega", "all_finite", "delay_cycle"]
+__all__ = ["Learner", "reference_or_uniform_omega", "all_finite", "delay_cycle", "update_unroll"]
+
+# The unroll of the update's scan where ``update_unroll`` is None: the fastest exact row of
+# ``gpu_suite.sh bench`` (H200, 2026-12-23, hopper3 R = 40 x 100 slots: 45.3 ms per iteration
+# against 66.3 plain; R = 200: 139.0 against 222.8; docs/performance.md). On a CPU unrolling
+# compiles longer and did not run faster (2026-12-12: 441 against 458 env steps/s), so 1 there.
+GPU_UPDATE_UNROLL = 5
+
+
+def update_unroll(c, on_gpu: int = GPU_UPDATE_UNROLL) -> int:
+    """``c.update_unroll``, or where it is None the backend's default: ``on_gpu`` on a GPU, 1
+    elsewhere. Read at trace time; the unroll changes the program, not its arithmetic beyond
+    reassociation (tests/test_update_variants.py)."""
+    if c.update_unroll is not None:
+        return int(c.update_unroll)
+    return on_gpu if jax.default_backend() == "gpu" else 1
 
 
 def all_finite(tree) -> jax.Array:

@@ -53,7 +53,7 @@ import optax
 from flax import struct
 
 from expectjax import losses, networks, replay
-from expectjax.algos.base import Learner, all_finite, reference_or_uniform_omega
+from expectjax.algos.base import Learner, all_finite, reference_or_uniform_omega, update_unroll
 from expectjax.choices import SAC_LOG_PROB
 
 __all__ = [
@@ -342,7 +342,7 @@ def make(config, env) -> Learner:
             return up.step(ls, replay.sample(rb, k_batch, c.batch_size), k_step)
 
         ls, m = jax.lax.scan(one, ls, jax.random.split(key, c.gradient_steps),
-                             unroll=max(1, min(c.update_unroll, c.gradient_steps)))
+                             unroll=max(1, min(update_unroll(c, on_gpu=1), c.gradient_steps)))  # GPU default not timed
         return ls, {name: jnp.mean(v) for name, v in m._asdict().items()}
 
     return Learner(

@@ -21,7 +21,7 @@ from jax.flatten_util import ravel_pytree
 
 from expectjax import bandit as bandit_lib
 from expectjax import losses, networks, replay
-from expectjax.algos.base import Learner, all_finite, delay_cycle, reference_or_uniform_omega
+from expectjax.algos.base import Learner, all_finite, delay_cycle, reference_or_uniform_omega, update_unroll
 
 __all__ = ["LearnerState", "Slots", "make", "n_critics", "critic_kind", "n_heads"]
 
@@ -86,6 +86,7 @@ def make(config, env) -> Learner:
         actor_tx, critic_tx = optax.flatten(actor_tx), optax.flatten(critic_tx)
     uset = env.uset
     n_groups = c.gradient_steps // c.policy_delay
+    unroll = update_unroll(c)  # None: the backend's default (5 on a GPU, 1 on a CPU)
 
     def act(actor_params, obs, head):
         """Deterministic action of ``head`` for a batch of observations."""
@@ -202,7 +203,7 @@ def make(config, env) -> Learner:
         """One delay cycle (``base.delay_cycle``): policy_delay critic steps, the last one
         followed by the actor step and the target updates."""
         ls, (closs, aloss, q) = delay_cycle(ls, rb, key, critic_step, actor_step, policy_delay=c.policy_delay,
-                                            batch_size=c.batch_size, unroll=c.update_unroll > 1)  # True: the whole cycle
+                                            batch_size=c.batch_size, unroll=unroll > 1)  # True: the whole cycle
         return ls, (jnp.mean(closs), aloss, jnp.mean(q))
 
     def update_group(ls: LearnerState, rb: replay.Replay, key):
@@ -211,7 +212,7 @@ def make(config, env) -> Learner:
 
     def _scan_cycles(ls, rb, key, group):
         ls, (closs, aloss, q) = jax.lax.scan(lambda ls, k: group(ls, rb, k), ls, jax.random.split(key, n_groups),
-                                             unroll=max(1, min(c.update_unroll, n_groups)))
+                                             unroll=max(1, min(unroll, n_groups)))
         return ls, {"critic_loss": jnp.mean(closs), "actor_loss": jnp.mean(aloss), "q": jnp.mean(q)}
 
     # ------------------------------------------------ flat_update: the same steps on flat vectors

@@ -6,7 +6,8 @@
 #
 # PHASE:
 #   bench    training throughput: the naive row, hopper3 R = 40 and 200 x 100 env slots, R = 40
-#            with each update option (update_unroll=5, fused_adam=true, both, flat_update=true,
+#            with each update option (update_unroll=1: the plain program, the GPU default being
+#            update_unroll=5; fused_adam=true, both, flat_update=true,
 #            compute_dtype=bfloat16, gradient_steps=20 batch_size=500); R = 40 x 1 env slot with
 #            and without batched_resets=true; then Rejax's TD3 side by side (needs rejax:
 #            experiments/probes/rejax_compare.py); then the R = 40 row again with XLA:GPU command
@@ -78,7 +79,7 @@ fi
 card_free "no row of the suite was run" || exit 3
 case "$PHASE" in
   bench)
-    step 60 "${HOPPER40[@]}" --runs 40,200 --variant update_unroll=5 --variant fused_adam=true \
+    step 60 "${HOPPER40[@]}" --runs 40,200 --variant update_unroll=1 --variant fused_adam=true \
       --variant update_unroll=5,fused_adam=true --variant flat_update=true --variant compute_dtype=bfloat16 \
       --variant gradient_steps=20,batch_size=500 --variant-only-runs 40 --variant-only-num-envs 100 \
       --out "$OUT/bench.json" "$@"
