@@ -504,3 +504,12 @@ def test_table_sac_dry_run_prints_the_protocol_commands(capsys):
                                    for x in lines)
     assert common.main_guard(table_sac.run, ["budget=huge", "dry_run=true"]) == 2
     assert not Path("/tmp/never").exists()
+
+
+def test_value_diagnostic_names_sacs_twin_critics():
+    """eval.json's value_bias.critic for algo=sac names its twin critics (Q1 and their minimum),
+    not the one-critic label of sac_single and expectsac."""
+    from expectjax.algos import critic_column, critic_label
+
+    assert critic_label("sac").startswith("Q1") and "twin" in critic_label("sac") and critic_column("sac") == "Q1"
+    assert critic_label("sac_single") == critic_label("expectsac") == "the one critic"

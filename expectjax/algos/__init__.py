@@ -300,6 +300,9 @@ SAC_FAMILY = Entry(
     default_preset="sac",
     smoke=lambda: _small_budget("hopper"),
     sweep=Sweep("alpha", DEFAULT_ALPHA, ("expectsac",), " (sac and sac_single use the L2 loss; expectrl sweeps it too)"),
+    critic_labels={"sac": "Q1 (critic 0) of the twin soft critics; q_min: their minimum, which the actor and the target "
+                          "use (a soft Q also counts the future steps' entropy bonus)"},
+    critic_columns={"sac": "Q1"},
 )
 
 REGISTRY: tuple[Entry, ...] = (TD3_FAMILY, M2TD3, SAC_FAMILY)  # the engine's own families; register() adds more
