@@ -54,7 +54,7 @@ class _Common:
     gradient_steps: int = key(100, "gradient steps per iteration (update-to-data ratio 1 by default)")
     hidden: List[int] = key(doc="hidden layer widths of actor and critic", factory=lambda: [400, 300])
     init: str = key("flax", "initial weights: flax (lecun-normal, zero biases) | torch (nn.Linear's U(+-1/sqrt(fan_in)), preset=paper)", accepted=INITS)
-    update_unroll: Optional[int] = key(None, "unroll factor of the scan over delay cycles (and the cycle's own critic steps when > 1); None: the backend's default, 5 for the TD3 family on a GPU (its fastest exact row), else 1", section="update program (speed only: the same arithmetic, see docs/performance.md)")
+    update_unroll: Optional[int] = key(None, "unroll factor of the scan over delay cycles (and the cycle's own critic steps when > 1); null (the default): 5 for the TD3 family on a GPU (its fastest exact row), else 1", section="update program (speed only: the same arithmetic, see docs/performance.md)")
     fused_adam: bool = key(False, "one Adam pass over each network's parameters flattened into one vector (optax.flatten)")
     flat_update: bool = key(False, "TD3 family: parameters, targets and Adam moments as flat vectors over an iteration's gradient steps (one Adam pass per network step, one Polyak pass over both targets; implies fused_adam's optimiser state)", option=True)
     batched_resets: bool = key(False, "compute an iteration's env resets for all its env steps in one batched call before them (the same states; not for m2td3)")

@@ -65,7 +65,7 @@ GPU_UPDATE_UNROLL = 5
 
 def update_unroll(c, on_gpu: int = GPU_UPDATE_UNROLL) -> int:
     """``c.update_unroll``, or where it is None the backend's default: ``on_gpu`` on a GPU, 1
-    elsewhere. Read at trace time; the unroll changes the program, not its arithmetic beyond
+    elsewhere. Read when the learner is built; the unroll changes the program, not its arithmetic beyond
     reassociation (tests/test_update_variants.py)."""
     if c.update_unroll is not None:
         return int(c.update_unroll)
