@@ -56,10 +56,9 @@ from expectjax import replay
 
 __all__ = ["Learner", "reference_or_uniform_omega", "all_finite", "delay_cycle", "update_unroll"]
 
-# The unroll of the update's scan where ``update_unroll`` is None: the fastest exact row of
-# ``gpu_suite.sh bench`` (H200, 2026-12-23, hopper3 R = 40 x 100 slots: 45.3 ms per iteration
-# against 66.3 plain; R = 200: 139.0 against 222.8; docs/performance.md). On a CPU unrolling
-# compiles longer and did not run faster (2026-12-12: 441 against 458 env steps/s), so 1 there.
+# The unroll of the update's scan where ``update_unroll`` is None (``update_unroll=null``): the
+# fastest exact lever on a GPU; on a CPU unrolling compiles longer and did not run faster, so 1
+# there. The rows: docs/performance.md#throughput-levers.
 GPU_UPDATE_UNROLL = 5
 
 
