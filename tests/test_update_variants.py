@@ -21,18 +21,28 @@ def _params(st):
 
 
 @pytest.fixture(scope="module")
-def plain_run(toy_expectrl):
-    return _train(toy_expectrl)
+def plain(toy_expectrl):
+    """The plain program (``update_unroll=1``, no fused Adam): the session's toy program on a CPU,
+    where the default is that program (test_update_unroll_default_is_the_backends), its own
+    program on a GPU, where the default unrolls."""
+    if jax.default_backend() == "gpu":
+        return Compiled(toy_config(algo="expectrl", update_unroll=1))
+    return toy_expectrl
+
+
+@pytest.fixture(scope="module")
+def plain_run(plain):
+    return _train(plain)
 
 
 @pytest.mark.parametrize("variant", [dict(update_unroll=5), dict(fused_adam=True), dict(update_unroll=2, fused_adam=True)])
-def test_variant_equals_plain_program(toy_expectrl, plain_run, variant):
+def test_variant_equals_plain_program(plain, plain_run, variant):
     st0, m0 = plain_run
     compiled = Compiled(toy_config(algo="expectrl", **variant))
     # the option is in effect: another program (unroll), a flat optimiser state (fused Adam)
     start = compiled.start(SEEDS, ALPHAS)
-    plain_start = toy_expectrl.start(SEEDS, ALPHAS)
-    assert compiled.chunk.lower(start, 0, ITERS).as_text() != toy_expectrl.chunk.lower(plain_start, 0, ITERS).as_text()
+    plain_start = plain.start(SEEDS, ALPHAS)
+    assert compiled.chunk.lower(start, 0, ITERS).as_text() != plain.chunk.lower(plain_start, 0, ITERS).as_text()
     flat_opt = all(x.ndim <= 2 for x in jax.tree_util.tree_leaves(start.learner.critic_opt))  # (runs, n_params) vectors
     assert flat_opt == variant.get("fused_adam", False)
     st1, m1 = _train(compiled)
@@ -55,11 +65,15 @@ def test_update_unroll_default_is_the_backends(toy_expectrl, monkeypatch):
     assert toy_config().update_unroll is None
     start = toy_expectrl.start(SEEDS, ALPHAS)
     text = lambda comp: comp.chunk.lower(start, 0, ITERS).as_text()  # noqa: E731
-    on_cpu, unrolled = text(toy_expectrl), text(Compiled(toy_config(algo="expectrl", update_unroll=5)))
-    assert on_cpu == text(Compiled(toy_config(algo="expectrl", update_unroll=1))) != unrolled
-    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
-    assert update_unroll(toy_config()) == 5 and update_unroll(toy_config(update_unroll=2)) == 2
-    assert text(Compiled(toy_config(algo="expectrl"))) == unrolled
+    plain, unrolled = (text(Compiled(toy_config(algo="expectrl", update_unroll=u))) for u in (1, 5))
+    assert plain != unrolled
+    # the session's default program is the one of the backend the suite runs on
+    assert text(toy_expectrl) == (unrolled if jax.default_backend() == "gpu" else plain)
+    for backend, want in (("cpu", plain), ("gpu", unrolled)):
+        monkeypatch.setattr(jax, "default_backend", lambda b=backend: b)
+        assert update_unroll(toy_config()) == (5 if backend == "gpu" else 1)
+        assert update_unroll(toy_config(update_unroll=2)) == 2
+        assert text(Compiled(toy_config(algo="expectrl"))) == want
 
 
 @pytest.fixture(scope="module")
