@@ -26,10 +26,10 @@ sides (``learning_starts=70000`` gives the paper's; the value used is in summary
 settings, each SB3 seed file's and the engine's config.json); run root runs/peer_runs_paper,
 results in experiments/results/peer_sb3_hopper_paper/ (td3_single, 5 seeds a side, 60k steps,
 run 2026-12-23) and, with ``results=experiments/results/peer_sb3_hopper_paper_twin``, in
-peer_sb3_hopper_paper_twin/ (td3, the same budget, run 2026-12-25). SB3's TD3 has one learning_rate for both networks and resets both optimisers
-to it at every train(); the SB3 side of this table trains with :func:`td3_with_critic_rate`'s
-subclass, whose critic optimiser keeps ``critic_lr``. Its commands (1M steps: a GPU for the
-engine side, many CPU hours for SB3's)::
+peer_sb3_hopper_paper_twin/ (td3, the same budget, run 2026-12-25). SB3's TD3 has one
+learning_rate for both networks and resets both optimisers to it at every train(); the SB3 side
+of this table trains with :func:`td3_with_critic_rate`'s subclass, whose critic optimiser keeps
+``critic_lr``. Its commands (1M steps: a GPU for the engine side, many CPU hours for SB3's)::
 
     python -m venv --system-site-packages /work/peer-venv
     /work/peer-venv/bin/pip install torch==2.13.0 "stable-baselines3>=2.3,<3"
