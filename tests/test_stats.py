@@ -98,7 +98,8 @@ def test_tost_is_two_one_sided_welch_tests():
                                  33.0)["equivalent"]
 
 
-@pytest.mark.parametrize("folder,family", [("peer_sb3_hopper", "td3"), ("peer_sb3_hopper_sac", "sac")])
+@pytest.mark.parametrize("folder,family", [("peer_sb3_hopper", "td3"), ("peer_sb3_hopper_sac", "sac"),
+                                           ("peer_sb3_hopper_paper", "td3"), ("peer_sb3_hopper_paper_twin", "td3")])
 def test_restat_from_the_committed_folders(tmp_path, folder, family):
     """restat recomputes every comparison from the committed summary.json and cross.json and
     writes the committed table.md again (figures untouched)."""
