@@ -72,3 +72,13 @@ def test_cli_writes_md_and_json_and_rejects_bad_input(tmp_path):
             ce.main(bad)
     p = subprocess.run([sys.executable, str(script), f"A={a}"], capture_output=True, text=True)
     assert p.returncode == 2 and "give both cells" in p.stderr, p.stderr  # the CLI's exit status
+
+
+def test_rows_of_an_unswept_cell_come_in_step_order(tmp_path):
+    """A cell without a sweep (TD3, one alpha-free critic) keys its rows by step alone; they must
+    come out by step, the final evaluation last, as a swept cell's do."""
+    per = {0: (1.0, 0.1), 1: (3.0, 0.3)}
+    evals = {(None, st): per for st in (300, 100, 200)}
+    a = _cell(tmp_path / "a", 400, evals, {(None, 0): (5.0, 0.0), (None, 1): (6.0, 0.0)})
+    b = _cell(tmp_path / "b", 400, evals, {(None, 0): (7.0, 0.0), (None, 1): (8.0, 0.0)})
+    assert [r["step"] for r in ce.compare(ce.read_evals(a), ce.read_evals(b))] == [100, 200, 300, 400]

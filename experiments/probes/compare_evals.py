@@ -66,7 +66,7 @@ def compare(a: dict, b: dict, steps=None, common_seeds: bool = False) -> list[di
     from scipy import stats
 
     out = []
-    keys = sorted(set(a) & set(b), key=lambda k: (("", float("nan")) if k[0] is None else k[0], k[1]))
+    keys = sorted(set(a) & set(b), key=lambda k: (("", 0.0) if k[0] is None else k[0], k[1]))  # no NaN in a key: it breaks the order
     for k in keys:
         if steps is not None and k[1] not in steps:
             continue
