@@ -82,3 +82,24 @@ def test_rows_of_an_unswept_cell_come_in_step_order(tmp_path):
     a = _cell(tmp_path / "a", 400, evals, {(None, 0): (5.0, 0.0), (None, 1): (6.0, 0.0)})
     b = _cell(tmp_path / "b", 400, evals, {(None, 0): (7.0, 0.0), (None, 1): (8.0, 0.0)})
     assert [r["step"] for r in ce.compare(ce.read_evals(a), ce.read_evals(b))] == [100, 200, 300, 400]
+
+
+COMMITTED = sorted(p for p in (ROOT / "experiments" / "results").glob("**/*.json")
+                   if p.with_suffix(".md").is_file() and '"label_a"' in p.read_text()[:2000])
+
+
+@pytest.mark.parametrize("path", COMMITTED, ids=lambda p: str(p.relative_to(ROOT / "experiments" / "results")))
+def test_committed_comparisons_come_again_from_their_cells(path):
+    """Every committed comparison (its .json names the two cells, the labels and the seeds rule)
+    is what compare_evals writes today from the committed cells: its rows and its .md table."""
+    saved = json.loads(path.read_text())
+    rows = ce.compare(ce.read_evals(ROOT / saved["A"]), ce.read_evals(ROOT / saved["B"]),
+                      {r["step"] for r in saved["rows"]}, saved["seeds"] == "common")
+    assert [(r.get("alpha"), r["step"]) for r in rows] == [(r.get("alpha"), r["step"]) for r in saved["rows"]]
+    for new, old in zip(rows, saved["rows"]):
+        assert new["diff"] == pytest.approx(old["diff"]) and new["welch_p"] == pytest.approx(old["welch_p"])
+    assert ce.table(rows, saved["label_a"], saved["label_b"]) + "\n" == path.with_suffix(".md").read_text()
+
+
+def test_the_committed_comparisons_are_found():
+    assert len(COMMITTED) >= 5, COMMITTED  # the glob must not silently find none
